@@ -1,0 +1,65 @@
+"""Run configuration: one dataclass whose defaults are the paper's protocol, scaled to a CPU."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+METHODS = ("replay", "naive", "cumulative")
+
+
+def default_storage() -> Path:
+    """`$VLMVAC_STORAGE`, else `./storage`."""
+    return Path(os.environ.get("VLMVAC_STORAGE", "storage"))
+
+
+@dataclass
+class RunConfig:
+    """Everything that determines one run (one method, one seed) of the operating-day loop."""
+
+    method: str = "replay"
+    seed: int = 0
+    days: int = 9
+    # frames
+    source: str = "world"
+    frames_per_day: int = 270
+    image_size: int = 128
+    # gate
+    gate_threshold: float = 0.9
+    # teacher
+    teacher: str = "simulated"
+    teacher_error_rate: float = 0.03
+    teacher_concurrency: int = 4
+    max_queries_per_day: int | None = None
+    grounder: str = "simulated"
+    # replay
+    embedder: str = "minilm"
+    buffer_size: int = 300
+    n_clusters: int = 20
+    # student
+    student: str = "builtin"
+    epochs: int = 15
+    max_train_seconds: float = 40.0
+    threads: int = 0  # 0: torch's choice capped at 2
+    storage: Path = field(default_factory=default_storage)
+    run_id: str = ""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
+        self.storage = Path(self.storage)
+        if not self.run_id:
+            self.run_id = f"{self.method}-s{self.seed}"
+
+    def to_dict(self) -> dict:
+        """A JSON-friendly dict (paths as strings)."""
+        d = asdict(self)
+        d["storage"] = str(self.storage)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RunConfig:
+        """The inverse of `to_dict`, ignoring unknown keys."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
