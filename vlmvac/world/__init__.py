@@ -1,0 +1,64 @@
+"""The synthetic household world: procedural floors, the paper's 12 categories and its schedule."""
+
+from __future__ import annotations
+
+from vlmvac.types import Frame
+from vlmvac.world.floors import ROOMS
+from vlmvac.world.items import ACTION, CATEGORIES
+from vlmvac.world.mosaic import save_mosaic
+from vlmvac.world.render import render_frame
+from vlmvac.world.schedule import (
+    ROOM_ITEMS,
+    day_counts,
+    day_plan,
+    frame_rng,
+    frames_plan,
+    room_categories,
+    room_for_day,
+    tag_frame_rng,
+)
+
+__all__ = [
+    "ACTION",
+    "CATEGORIES",
+    "ROOMS",
+    "ROOM_ITEMS",
+    "day_counts",
+    "day_plan",
+    "make_day",
+    "make_frames",
+    "render_frame",
+    "room_categories",
+    "room_for_day",
+    "save_mosaic",
+]
+
+
+def make_day(
+    seed: int, day: int, frames_per_day: int | None = None, image_size: int = 128
+) -> list[Frame]:
+    """All frames of one operating day (1-based), with ground truth, in schedule order."""
+    room = room_for_day(day)
+    frames = []
+    for i, category in enumerate(day_plan(seed, day, frames_per_day)):
+        image, truth = render_frame(frame_rng(seed, day, i), room, category, image_size)
+        frames.append(Frame(f"w{seed}-d{day}-{i:04d}", image, day, room, truth))
+    return frames
+
+
+def make_frames(
+    seed: int,
+    room: str,
+    n: int,
+    image_size: int = 128,
+    categories: list[str] | None = None,
+    tag: str = "x",
+) -> list[Frame]:
+    """n frames of one room (day 0) in the schedule's proportions or over `categories` equally."""
+    if room not in ROOMS:
+        raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
+    frames = []
+    for i, category in enumerate(frames_plan(seed, room, n, categories, tag)):
+        image, truth = render_frame(tag_frame_rng(seed, tag, i), room, category, image_size)
+        frames.append(Frame(f"w{seed}-{tag}-{i:04d}", image, 0, room, truth))
+    return frames

@@ -1,0 +1,101 @@
+"""The paper's day schedule: which room each day visits and how many frames of each category."""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+
+from vlmvac.world.floors import ROOMS
+from vlmvac.world.items import COMMON
+
+ROOM_ITEMS = {
+    "gray carpet": ("pet feces", "ring", "chair leg", "socks"),
+    "wooden floor": ("puzzle piece", "paperclip", "USB drive", "nails"),
+    "zigzag carpet": ("lego", "puzzle piece", "ring", "USB drive"),
+}
+COMMON_FRAMES, SPECIFIC_FRAMES, SPREAD = 50, 30, 5
+
+# Stream keys: day frames, day plan, make_frames frames, make_frames plan never share a seed.
+_DAY_FRAME, _DAY_PLAN, _TAG_FRAME, _TAG_PLAN = 0, 1, 2, 3
+
+
+def room_for_day(day: int) -> str:
+    """The room visited on (1-based) day `day`: gray carpet, wooden floor, zigzag carpet, repeat."""
+    if day < 1:
+        raise ValueError(f"days are 1-based, got {day}")
+    return ROOMS[(day - 1) % len(ROOMS)]
+
+
+def room_categories(room: str) -> tuple[str, ...]:
+    """The 7 categories seen in a room: the 3 common ones, then its 4 specific ones."""
+    return COMMON + ROOM_ITEMS[room]
+
+
+def apportion(weights: dict[str, float], n: int) -> dict[str, int]:
+    """Integer counts summing exactly to n, proportional to weights (largest remainder).
+
+    Every category gets at least one frame when n >= len(weights).
+    """
+    names = list(weights)
+    w = np.array([weights[k] for k in names], np.float64)
+    exact = w / w.sum() * n
+    counts = np.floor(exact).astype(np.int64)
+    order = np.argsort(-(exact - counts), kind="stable")
+    counts[order[: n - counts.sum()]] += 1
+    if n >= len(names):
+        for i in np.flatnonzero(counts == 0):
+            counts[int(np.argmax(counts))] -= 1
+            counts[i] = 1
+    return dict(zip(names, counts.tolist(), strict=True))
+
+
+def day_counts(seed: int, day: int, frames_per_day: int | None = None) -> dict[str, int]:
+    """Frames per category for a day: 50 +- 5 common, 30 +- 5 specific, or scaled to frames_per_day."""
+    rng = np.random.default_rng([seed, _DAY_PLAN, day])
+    room = room_for_day(day)
+    counts = {
+        c: int(rng.integers(COMMON_FRAMES - SPREAD, COMMON_FRAMES + SPREAD + 1)) for c in COMMON
+    }
+    for c in ROOM_ITEMS[room]:
+        counts[c] = int(rng.integers(SPECIFIC_FRAMES - SPREAD, SPECIFIC_FRAMES + SPREAD + 1))
+    if frames_per_day is not None:
+        counts = apportion(counts, int(frames_per_day))
+    return counts
+
+
+def _shuffled(rng: np.random.Generator, counts: dict[str, int]) -> list[str]:
+    plan = [c for c, k in counts.items() for _ in range(k)]
+    return [plan[i] for i in rng.permutation(len(plan))]
+
+
+def day_plan(seed: int, day: int, frames_per_day: int | None = None) -> list[str]:
+    """The category of each frame of a day, in (shuffled, deterministic) frame order."""
+    rng = np.random.default_rng([seed, _DAY_PLAN, day, 1])
+    return _shuffled(rng, day_counts(seed, day, frames_per_day))
+
+
+def tag_key(tag: str) -> int:
+    """A process-independent integer for a frame-set tag (Python's hash() is salted)."""
+    return zlib.crc32(tag.encode())
+
+
+def frames_plan(seed: int, room: str, n: int, categories: list[str] | None, tag: str) -> list[str]:
+    """Categories for `make_frames`: the room's schedule proportions, or the given list equally."""
+    if categories is None:
+        weights = {c: float(COMMON_FRAMES) for c in COMMON}
+        weights.update({c: float(SPECIFIC_FRAMES) for c in ROOM_ITEMS[room]})
+    else:
+        weights = {c: 1.0 for c in categories}
+    rng = np.random.default_rng([seed, _TAG_PLAN, tag_key(tag)])
+    return _shuffled(rng, apportion(weights, n))
+
+
+def frame_rng(seed: int, day: int, index: int) -> np.random.Generator:
+    """The generator that draws frame `index` of day `day`."""
+    return np.random.default_rng(np.random.SeedSequence([seed, _DAY_FRAME, day, index]))
+
+
+def tag_frame_rng(seed: int, tag: str, index: int) -> np.random.Generator:
+    """The generator that draws frame `index` of a `make_frames` set."""
+    return np.random.default_rng(np.random.SeedSequence([seed, _TAG_FRAME, tag_key(tag), index]))
