@@ -1,0 +1,10 @@
+"""Prefect flows and the `vlmvac` CLI: thin wrappers over the `vlmvac` library."""
+
+import os
+
+# Prefect reads these at import time; a local, offline, quiet setup unless the user says otherwise.
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("DO_NOT_TRACK", "1")
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")

@@ -1,0 +1,319 @@
+"""The `vlmvac` command line: demo, backfill, day, report, sql, serve.
+
+vlmvac demo                                   # the paper's 9-day protocol, offline, then the table
+vlmvac backfill --days 9 --methods replay,naive,cumulative --seeds 0
+vlmvac report
+vlmvac sql "SELECT day, method, f1, queries, energy_j FROM daily_metrics ORDER BY 1, 2"
+vlmvac serve --cron "0 2 * * *"
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
+from vlmvac.config import METHODS, RunConfig, default_storage
+
+# Run options shared by every command that runs days: RunConfig field -> help.
+RUN_OPTIONS = {
+    "frames_per_day": "frames per virtual day (the paper: about 270)",
+    "image_size": "frame side in pixels for the synthetic world and the student",
+    "gate_threshold": "a frame goes to the teacher when no student box reaches this confidence",
+    "teacher": "teacher backend: simulated (offline, answers from the world's truth)",
+    "teacher_error_rate": "simulated teacher: fraction of wrong answers",
+    "grounder": "grounding backend: simulated",
+    "max_queries_per_day": "teacher budget per day; uncertain frames beyond it are recorded as deferred",
+    "embedder": "answer embeddings: minilm (all-MiniLM-L6-v2, bundled) or tfidf (model-free)",
+    "buffer_size": "replay buffer size (frames trained each night)",
+    "n_clusters": "k-means clusters for language replay",
+    "epochs": "training epochs per night",
+    "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
+    "threads": "torch CPU threads (0: up to 2)",
+    "source": "frame source: world (the synthetic household)",
+}
+DEMO = {"frames_per_day": 270, "epochs": 12, "max_train_seconds": 14.0}
+
+
+def _add_run_options(p: argparse.ArgumentParser, defaults: dict | None = None) -> None:
+    base = RunConfig()
+    for name, help_ in RUN_OPTIONS.items():
+        default = (defaults or {}).get(name, getattr(base, name))
+        kind = (
+            int if default is None else type(default)
+        )  # only max_queries_per_day defaults to None
+        p.add_argument(
+            f"--{name.replace('_', '-')}",
+            dest=name,
+            type=kind,
+            default=default,
+            help=f"{help_} (default: {default})",
+        )
+    _add_storage(p)
+
+
+def _add_storage(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--storage",
+        type=Path,
+        default=default_storage(),
+        help="data root: Parquet pool, DuckDB catalog, checkpoints (default: $VLMVAC_STORAGE or ./storage)",
+    )
+
+
+def _config(args: argparse.Namespace, **over) -> dict:
+    d = {name: getattr(args, name) for name in RUN_OPTIONS}
+    d["storage"] = str(args.storage)
+    d.update(over)
+    return RunConfig.from_dict(d).to_dict()
+
+
+def _csv(s: str, kind=str) -> list:
+    return [kind(x.strip()) for x in s.split(",") if x.strip()]
+
+
+def _methods(s: str) -> list[str]:
+    methods = _csv(s)
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {', '.join(bad)}; choose from {', '.join(METHODS)}"
+        )
+    return methods
+
+
+def cmd_backfill(args: argparse.Namespace) -> int:
+    from flows.day import backfill
+    from vlmvac import report
+
+    t0 = time.perf_counter()
+    backfill(_config(args), args.days, args.methods, args.seeds, args.force)
+    print(report.render(args.storage, plots=not args.no_plots))
+    print(f"\nwall time {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    args.days, args.methods, args.seeds = 9, list(METHODS), [0]
+    print(
+        f"vlmvac demo: 9 virtual days x {', '.join(METHODS)} on the synthetic world, storage {args.storage}"
+    )
+    return cmd_backfill(args)
+
+
+def cmd_day(args: argparse.Namespace) -> int:
+    from flows.day import operating_day
+
+    row = operating_day(_config(args, method=args.method, seed=args.seed), args.day)
+    print(
+        {
+            k: row[k]
+            for k in (
+                "run_id",
+                "day",
+                "f1",
+                "queries",
+                "frames",
+                "train_samples",
+                "energy_j",
+                "energy_source",
+            )
+        }
+    )
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from vlmvac import report
+
+    print(report.render(args.storage, plots=not args.no_plots))
+    return 0
+
+
+def cmd_sql(args: argparse.Namespace) -> int:
+    from vlmvac.pool.catalog import ReadOnlyQueryError, format_result, query_readonly
+
+    try:
+        cols, rows = query_readonly(args.storage, args.query)
+    except ReadOnlyQueryError as e:
+        print(f"vlmvac sql: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # a user's SQL error is reported, not a traceback
+        print(f"vlmvac sql: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    print(format_result(cols, rows, args.format))
+    return 0
+
+
+def _start_prefect_server(port: int) -> subprocess.Popen:
+    """Start `prefect server start` on loopback and wait until it answers."""
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "prefect",
+            "server",
+            "start",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}/api"
+    for _ in range(120):
+        try:
+            urllib.request.urlopen(f"{url}/health", timeout=2)
+            os.environ["PREFECT_API_URL"] = url
+            print(f"started a local Prefect server at {url} (UI: http://127.0.0.1:{port})")
+            return proc
+        except OSError:
+            if proc.poll() is not None:
+                raise SystemExit(
+                    "prefect server start exited; run it yourself and set PREFECT_API_URL"
+                ) from None
+            time.sleep(1)
+    proc.terminate()
+    raise SystemExit("the Prefect server did not become healthy in 120 s")
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    server = None
+    if not os.environ.get("PREFECT_API_URL"):
+        if args.no_server:
+            print(
+                "note: PREFECT_API_URL is not set; cron schedules only fire against a real "
+                "`prefect server start` (the temporary server stores them but never runs them)."
+            )
+        else:
+            print(
+                "PREFECT_API_URL is not set: cron schedules only fire against a real Prefect server; starting one."
+            )
+            server = _start_prefect_server(args.port)
+    from flows.day import nightly
+
+    cfg = _config(args, method=args.method, seed=args.seed)
+    print(
+        f"serving deployment 'nightly/{args.name}' on cron '{args.cron}' for run {cfg['run_id']}: "
+        "each firing runs the run's next unfinished day. Ctrl-C to stop."
+    )
+    try:
+        nightly.serve(name=args.name, cron=args.cron, parameters={"config": cfg})
+    finally:
+        if server is not None:
+            server.terminate()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser for every subcommand."""
+    p = argparse.ArgumentParser(
+        prog="vlmvac",
+        description="VLM-Vac: a robot vacuum's detector that learns on the job from a VLM teacher, "
+        "with language-based replay. Each operating day is a Prefect flow; data lives in Parquet "
+        "files under --storage, queryable with DuckDB.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n", 1)[1],
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    d = sub.add_parser(
+        "demo", help="run the paper's 9-day protocol on the embedded defaults and print the table"
+    )
+    _add_run_options(d, DEMO)
+    d.add_argument("--force", action="store_true", help="redo days that already finished")
+    d.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    d.set_defaults(func=cmd_demo)
+
+    b = sub.add_parser("backfill", help="run virtual days 1..N in order for each method and seed")
+    b.add_argument("--days", type=int, default=9, help="number of virtual days (default: 9)")
+    b.add_argument(
+        "--methods",
+        type=_methods,
+        default=list(METHODS),
+        help="comma-separated: replay (language k-means replay), naive (today only, warm), "
+        "cumulative (everything, from scratch) (default: all three)",
+    )
+    b.add_argument(
+        "--seeds",
+        type=lambda s: _csv(s, int),
+        default=[0],
+        help="comma-separated seeds (default: 0)",
+    )
+    b.add_argument("--force", action="store_true", help="redo days that already finished")
+    b.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    _add_run_options(b, DEMO)
+    b.set_defaults(func=cmd_backfill)
+
+    o = sub.add_parser("day", help="run one operating day of one run as a Prefect flow")
+    o.add_argument(
+        "--day", type=int, required=True, help="the virtual day (the previous day must be done)"
+    )
+    o.add_argument("--method", choices=METHODS, default="replay", help="strategy (default: replay)")
+    o.add_argument("--seed", type=int, default=0, help="world and model seed (default: 0)")
+    _add_run_options(o, DEMO)
+    o.set_defaults(func=cmd_day)
+
+    r = sub.add_parser("report", help="Table I, the per-day table and PNG plots from daily_metrics")
+    _add_storage(r)
+    r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    r.set_defaults(func=cmd_report)
+
+    q = sub.add_parser(
+        "sql", help="read-only SQL over the pool: frames, experiences, buffer, daily_metrics, runs"
+    )
+    q.add_argument(
+        "query", help="one SELECT/WITH/DESCRIBE statement; anything that writes is refused"
+    )
+    _add_storage(q)
+    q.add_argument(
+        "--format",
+        choices=("table", "csv", "json"),
+        default="table",
+        help="output format (default: table)",
+    )
+    q.set_defaults(func=cmd_sql)
+
+    s = sub.add_parser(
+        "serve", help="serve the nightly deployment: each cron firing runs the next day of a run"
+    )
+    s.add_argument(
+        "--cron", default="0 2 * * *", help="cron schedule (default: '0 2 * * *', 02:00 nightly)"
+    )
+    s.add_argument(
+        "--name", default="vlmvac-nightly", help="deployment name (default: vlmvac-nightly)"
+    )
+    s.add_argument("--method", choices=METHODS, default="replay", help="strategy (default: replay)")
+    s.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    s.add_argument(
+        "--port",
+        type=int,
+        default=4200,
+        help="port of the Prefect server started when PREFECT_API_URL is unset",
+    )
+    s.add_argument(
+        "--no-server",
+        action="store_true",
+        help="do not start a Prefect server when PREFECT_API_URL is unset",
+    )
+    _add_run_options(s, DEMO)
+    s.set_defaults(func=cmd_serve)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `vlmvac` console script."""
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

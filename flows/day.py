@@ -1,0 +1,93 @@
+"""The operating day as a Prefect DAG, the backfill over days, methods and seeds, and the nightly run.
+
+python -m flows.day   # runs day 1 of the default replay run under ./storage
+"""
+
+from __future__ import annotations
+
+from prefect import flow, get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+
+from vlmvac import day as steps
+from vlmvac.config import RunConfig
+
+# Coarse tasks, one per stage: Prefect costs ~10 ms a task, so never one task per frame.
+# Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
+_opts = dict(cache_policy=NO_CACHE, persist_result=False)
+TASKS = {
+    "ingest": task(steps.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts),
+    "gate": task(steps.gate, name="gate", **_opts),
+    # A real teacher is a remote API: per-frame failures are recorded inside the task; the task
+    # retries only when the whole step fails (e.g. the endpoint is down).
+    "query_teacher": task(
+        steps.query_teacher,
+        name="query-teacher",
+        retries=3,
+        retry_delay_seconds=[10, 30, 90],
+        **_opts,
+    ),
+    "append_to_pool": task(
+        steps.append_to_pool, name="append-to-pool", retries=2, retry_delay_seconds=2, **_opts
+    ),
+    "evaluate": task(steps.evaluate, name="evaluate", **_opts),
+    "build_buffer": task(steps.build_buffer, name="build-buffer", **_opts),
+    "fine_tune": task(steps.fine_tune, name="fine-tune", **_opts),
+    "record_metrics": task(
+        steps.record_metrics, name="record-metrics", retries=2, retry_delay_seconds=2, **_opts
+    ),
+}
+
+
+def _task(name: str, fn):
+    return TASKS[name]
+
+
+@flow(name="operating-day", flow_run_name="{config[run_id]}-day-{day}")
+def operating_day(config: dict, day: int) -> dict:
+    """One day: ingest -> gate -> query teacher -> append to pool -> evaluate -> buffer -> fine-tune."""
+    cfg = RunConfig.from_dict(config)
+    row = steps.run_day(cfg, day, step=_task)
+    get_run_logger().info(
+        "%s day %d: F1 %.3f, %d/%d frames queried, %d trained, %.1f s training, %.0f J (%s)",
+        cfg.run_id,
+        day,
+        row["f1"] or 0.0,
+        row["queries"],
+        row["frames"],
+        row["train_samples"],
+        row["train_seconds"],
+        row["energy_j"],
+        row["energy_source"],
+    )
+    return row
+
+
+@flow(name="backfill")
+def backfill(
+    config: dict, days: int, methods: list[str], seeds: list[int], force: bool = False
+) -> list[dict]:
+    """Run virtual days 1..days in order for every method and seed; finished days are skipped."""
+    logger = get_run_logger()
+    rows = []
+    for seed in seeds:
+        for method in methods:
+            cfg = RunConfig.from_dict({**config, "method": method, "seed": seed, "run_id": ""})
+            for day in range(1, days + 1):
+                if not force and steps.day_done(cfg, day):
+                    logger.info(
+                        "%s day %d already done, skipped (use --force to redo)", cfg.run_id, day
+                    )
+                    continue
+                rows.append(operating_day(cfg.to_dict(), day))
+    return rows
+
+
+@flow(name="nightly")
+def nightly(config: dict) -> dict:
+    """The next unfinished day of a run: what the nightly deployment executes."""
+    cfg = RunConfig.from_dict(config)
+    return operating_day(cfg.to_dict(), steps.next_day(cfg))
+
+
+if __name__ == "__main__":
+    operating_day(RunConfig().to_dict(), 1)

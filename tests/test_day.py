@@ -1,0 +1,157 @@
+"""The operating day as plain functions (no Prefect): every stage on a few tiny frames."""
+
+import cv2
+import numpy as np
+import pytest
+
+import vlmvac.teacher as teacher_pkg
+from vlmvac import day as steps
+from vlmvac.config import RunConfig
+from vlmvac.pool import Pool
+from vlmvac.pool.catalog import query_readonly
+from vlmvac.teacher.base import TeacherReply
+
+TINY = dict(
+    frames_per_day=14, image_size=96, epochs=1, max_train_seconds=3.0, embedder="tfidf", threads=1
+)
+
+
+def _cfg(tmp_path, **kw) -> RunConfig:
+    return RunConfig(storage=tmp_path, **{**TINY, **kw})
+
+
+def _count(pool: Pool, table: str, run_id: str, day: int) -> int:
+    return pool.read(table, "run_id = ? AND day = ?", [run_id, day]).num_rows
+
+
+def test_two_days_fill_every_table(tmp_path):
+    cfg = _cfg(tmp_path)
+    rows = [steps.run_day(cfg, d) for d in (1, 2)]
+    pool = Pool(tmp_path)
+    assert [r["day"] for r in rows] == [1, 2]
+    assert rows[0]["frames"] == 14 and rows[0]["queries"] == 14  # the base student knows nothing
+    assert rows[0]["room"] == "gray carpet" and rows[1]["room"] == "wooden floor"
+    frames = pool.read("frames", "run_id = ?", [cfg.run_id])
+    assert frames.num_rows == 28
+    assert (
+        pool.read("experiences", "run_id = ? AND day = 1", [cfg.run_id]).num_rows
+        == rows[0]["queries"]
+    )
+    buf = pool.read("buffer", "run_id = ? AND day = 2", [cfg.run_id]).to_pylist()
+    assert buf and all(b["cluster"] is not None for b in buf)
+    assert {b["source_day"] for b in buf} == {
+        1,
+        2,
+    }  # replay mixes the old room into tonight's buffer
+    assert rows[1]["train_samples"] == len(buf) and rows[1]["train_sample_steps"] > 0
+    assert rows[1]["energy_source"] in ("nvml", "rapl", "estimate") and rows[1]["energy_j"] > 0
+    assert 0.0 <= rows[1]["f1"] <= 1.0 and rows[1]["f1_teacher"] is not None
+    assert steps.checkpoint_path(cfg, 2).exists() and steps.next_day(cfg) == 3
+    emb = (
+        pool.read("experiences", "run_id = ? AND status = 'ok'", [cfg.run_id])
+        .column("embedding")
+        .to_pylist()
+    )
+    assert all(e is not None and len(e) == 512 for e in emb)
+    cols, out = query_readonly(
+        tmp_path, "SELECT day, count(*) FROM frames GROUP BY day ORDER BY day"
+    )
+    assert out == [(1, 14), (2, 14)]
+
+
+def test_identical_frames_are_stored_once_across_methods(tmp_path):
+    for method in ("naive", "cumulative"):
+        steps.run_day(_cfg(tmp_path, method=method), 1)
+    assert len(list((tmp_path / "images").rglob("*.png"))) == 14
+
+
+def test_rerun_of_a_finished_day_replaces_it(tmp_path):
+    cfg = _cfg(tmp_path, method="naive")
+    first = steps.run_day(cfg, 1)
+    again = steps.run_day(cfg, 1)
+    pool = Pool(tmp_path)
+    ok = pool.read("experiences", "run_id = ? AND status = 'ok'", [cfg.run_id]).num_rows
+    expected = {"frames": 14, "daily_metrics": 1, "experiences": first["queries"], "buffer": ok}
+    for table, n in expected.items():
+        assert _count(pool, table, cfg.run_id, 1) == n, table
+    assert again["queries"] == first["queries"]
+
+
+def test_crash_mid_day_loses_nothing_and_rerun_completes(tmp_path, monkeypatch):
+    cfg = _cfg(tmp_path, method="naive")
+
+    def boom(*a, **k):
+        raise RuntimeError("power cut during training")
+
+    monkeypatch.setattr(steps, "fine_tune", boom)
+    with pytest.raises(RuntimeError, match="power cut"):
+        steps.run_day(cfg, 1)
+    pool = Pool(tmp_path)
+    assert _count(pool, "frames", cfg.run_id, 1) == 14  # what was done before the crash is kept
+    assert not steps.day_done(cfg, 1) and steps.next_day(cfg) == 1
+    monkeypatch.undo()
+    steps.run_day(cfg, 1)
+    assert steps.day_done(cfg, 1)
+    assert (
+        _count(pool, "frames", cfg.run_id, 1) == 14
+        and _count(pool, "daily_metrics", cfg.run_id, 1) == 1
+    )
+
+
+class _SloppyTeacher:
+    """Garbage for every other frame, the paper's format otherwise."""
+
+    name = "sloppy"
+
+    def __init__(self, **kw):
+        self.n = 0
+
+    def ask(self, frame):
+        self.n += 1
+        raw = "I cannot tell, sorry!" if self.n % 2 else f"{frame.truth.text()}"
+        return TeacherReply(raw=raw, latency_s=0.0, model="sloppy", prompt_version="t")
+
+
+def test_unparseable_answers_are_recorded_not_fatal(tmp_path, monkeypatch):
+    monkeypatch.setattr(teacher_pkg, "make_teacher", lambda name, **kw: _SloppyTeacher())
+    cfg = _cfg(tmp_path, method="naive", teacher_concurrency=1)
+    row = steps.run_day(cfg, 1)
+    exp = Pool(tmp_path).read("experiences", "run_id = ?", [cfg.run_id]).to_pylist()
+    bad = [e for e in exp if e["status"] == "parse_error"]
+    assert len(bad) == 7 and row["parse_errors"] == 7
+    assert all(e["raw_answer"] == "I cannot tell, sorry!" and e["error"] for e in bad)
+    assert row["train_samples"] == 7  # only the parsed answers train the student
+
+
+class _FixedTeacher:
+    name = "fixed"
+
+    def ask(self, frame):
+        return TeacherReply(
+            raw="ring, avoid, 1, wooden floor", latency_s=0.0, model="fixed", prompt_version="t"
+        )
+
+
+class _CornerGrounder:
+    def ground(self, frame, item, count):
+        return np.array([[2, 2, 20, 20]], np.float32), np.array([0.8], np.float32)
+
+
+def test_folder_day_skips_a_corrupt_image_and_scores_against_the_teacher(tmp_path, monkeypatch):
+    frames_dir = tmp_path / "frames"
+    frames_dir.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        cv2.imwrite(
+            str(frames_dir / f"f{i}.png"), rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+        )
+    (frames_dir / "f9.png").write_bytes(b"truncated")
+    monkeypatch.setattr(teacher_pkg, "make_teacher", lambda name, **kw: _FixedTeacher())
+    monkeypatch.setattr(teacher_pkg, "make_grounder", lambda name, **kw: _CornerGrounder())
+    cfg = _cfg(tmp_path / "store", method="naive", source=f"folder:{frames_dir}")
+    row = steps.run_day(cfg, 1)
+    assert row["frames"] == 4 and row["skipped"] == 1
+    assert row["f1"] is None and row["f1_teacher"] is not None  # no truth: scored vs the teacher
+    rows = Pool(cfg.storage).read("frames", "run_id = ?", [cfg.run_id]).to_pylist()
+    skipped = [r for r in rows if r["error"]]
+    assert [r["frame_id"] for r in skipped] == ["f9.png"] and skipped[0]["image_sha"] is None

@@ -1,0 +1,57 @@
+import math
+
+from vlmvac.pool import Pool
+from vlmvac.report import render, summarize
+
+
+def _row(method, seed, day, f1, queries, frames=100, energy=10.0, steps=1000):
+    return {
+        "run_id": f"{method}-s{seed}",
+        "method": method,
+        "seed": seed,
+        "day": day,
+        "room": "r",
+        "f1": f1,
+        "precision": f1,
+        "recall": f1,
+        "frames": frames,
+        "queries": queries,
+        "deferred": 0,
+        "parse_errors": 0,
+        "skipped": 0,
+        "train_samples": 10,
+        "train_steps": 1,
+        "train_sample_steps": steps,
+        "train_seconds": 1.0,
+        "energy_j": energy,
+        "energy_source": "estimate",
+        "wall_seconds": 2.0,
+    }
+
+
+def test_table_one_numbers_on_known_rows():
+    rows = [
+        _row("replay", s, d, f1=0.1 * d + 0.05 * s, queries=100 - 10 * d)
+        for s in (0, 1)
+        for d in range(1, 10)
+    ]
+    rows += [_row("naive", 0, d, f1=0.5, queries=50, energy=4.0, steps=200) for d in range(1, 10)]
+    by = {s["method"]: s for s in summarize(rows)}
+    # replay: mean over days 4-9 of 0.1*d is 0.65 for seed 0 and 0.70 for seed 1
+    assert math.isclose(by["replay"]["f1_mean"], 0.675)
+    assert math.isclose(by["replay"]["f1_std"], 0.05 / math.sqrt(2))  # sample std of (0.65, 0.70)
+    assert math.isclose(by["replay"]["query_pct_d1-3"], 80.0)  # (90+80+70)/300
+    assert math.isclose(by["replay"]["query_pct_d7-9"], 20.0)
+    assert by["naive"]["f1_std"] == 0.0 and by["naive"]["energy_j_per_day"] == 4.0
+    assert by["naive"]["train_sample_steps"] == 1800 and by["replay"]["train_sample_steps"] == 9000
+
+
+def test_render_writes_plots_and_says_when_empty(tmp_path):
+    assert "no daily_metrics" in render(tmp_path)
+    pool = Pool(tmp_path)
+    for d in range(1, 4):
+        pool.write_day("daily_metrics", "replay-s0", d, [_row("replay", 0, d, 0.5, 10)])
+    text = render(tmp_path)
+    assert "Table I" in text and "replay" in text
+    for name in ("f1_per_day.png", "energy_per_day.png", "queries_per_day.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 1000

@@ -1,0 +1,228 @@
+"""The paper's Table I, the per-day table and PNG plots, from the `daily_metrics` table."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+BLOCKS = ((1, 3), (4, 6), (7, 9))
+
+
+def load_metrics(storage: Path) -> list[dict]:
+    """Every `daily_metrics` row under the storage root, ordered by method, seed and day."""
+    from vlmvac.pool import Pool
+
+    rows = Pool(storage).read("daily_metrics").to_pylist()
+    return sorted(rows, key=lambda r: (r["method"], r["seed"], r["day"]))
+
+
+def _mean_std(values: list) -> tuple[float, float]:
+    """Mean and sample std of the values that are not None/NaN (NaN when there are none)."""
+    v = np.asarray([x for x in values if x is not None and not np.isnan(x)], np.float64)
+    if not len(v):
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+def _seed_mean(rows: list[dict], seed: int, key: str, days: tuple[int, int]) -> float | None:
+    """Mean of `key` over one seed's days in [lo, hi], None when no such value exists."""
+    vals = [r.get(key) for r in rows if r["seed"] == seed and days[0] <= r["day"] <= days[1]]
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize(rows: list[dict], eval_days: tuple[int, int] = (4, 9)) -> list[dict]:
+    """Table I per method: mean F1 over eval_days (+- std across seeds), energy, compute, queries."""
+    by_method: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        by_method[r["method"]].append(r)
+    out = []
+    for method, rs in by_method.items():
+        seeds = sorted({r["seed"] for r in rs})
+        f1_per_seed = [_seed_mean(rs, s, "f1", eval_days) for s in seeds]
+        f1t_per_seed = [_seed_mean(rs, s, "f1_teacher", eval_days) for s in seeds]
+        f1, f1_std = _mean_std(f1_per_seed)
+        blocks = {}
+        for a, b in BLOCKS:
+            sel = [r for r in rs if a <= r["day"] <= b]
+            frames = sum(r["frames"] for r in sel)
+            blocks[f"query_pct_d{a}-{b}"] = (
+                100.0 * sum(r["queries"] for r in sel) / frames if frames else float("nan")
+            )
+        sources = sorted({r["energy_source"] for r in rs})
+        out.append(
+            {
+                "method": method,
+                "seeds": len(seeds),
+                "days": max(r["day"] for r in rs),
+                "f1_mean": f1,
+                "f1_std": f1_std,
+                "f1_teacher_mean": _mean_std(f1t_per_seed)[0],
+                "energy_j_per_day": float(np.mean([r["energy_j"] for r in rs])),
+                "energy_source": ",".join(sources),
+                "train_sample_steps": int(sum(r["train_sample_steps"] for r in rs) / len(seeds)),
+                "train_seconds": float(sum(r["train_seconds"] for r in rs) / len(seeds)),
+                **blocks,
+            }
+        )
+    return out
+
+
+def format_table(header: list[str], rows: list[list]) -> str:
+    """Aligned plain-text table."""
+    cells = [[_fmt(c) for c in r] for r in rows]
+    widths = [
+        max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(header)
+    ]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
+    body = ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
+    return "\n".join([line, "  ".join("-" * w for w in widths), *body])
+
+
+def _fmt(c) -> str:
+    if c is None:
+        return "-"
+    if isinstance(c, float):
+        return "nan" if np.isnan(c) else f"{c:.3f}" if abs(c) < 100 else f"{c:.0f}"
+    return str(c)
+
+
+def table_one(summary: list[dict]) -> str:
+    """The paper's Table I: F1 over days 4-9, energy per day, query % per 3-day block."""
+    header = [
+        "method",
+        "seeds",
+        "F1 d4-9",
+        "+-std",
+        "F1 vs teacher",
+        "energy J/day",
+        "source",
+        "sample-steps",
+        "train s",
+        "query% d1-3",
+        "d4-6",
+        "d7-9",
+    ]
+    rows = [
+        [
+            s["method"],
+            s["seeds"],
+            s["f1_mean"],
+            s["f1_std"],
+            s["f1_teacher_mean"],
+            s["energy_j_per_day"],
+            s["energy_source"],
+            s["train_sample_steps"],
+            s["train_seconds"],
+            s["query_pct_d1-3"],
+            s["query_pct_d4-6"],
+            s["query_pct_d7-9"],
+        ]
+        for s in summary
+    ]
+    return format_table(header, rows)
+
+
+def per_day_table(rows: list[dict]) -> str:
+    """One line per method and day, averaged over seeds."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["method"], r["day"])].append(r)
+    header = [
+        "method",
+        "day",
+        "room",
+        "F1",
+        "P",
+        "R",
+        "queried %",
+        "trained",
+        "sample-steps",
+        "train s",
+        "energy J",
+    ]
+    out = []
+    for (method, day), rs in sorted(groups.items()):
+        frames = sum(r["frames"] for r in rs)
+        out.append(
+            [
+                method,
+                day,
+                rs[0]["room"],
+                _mean_std([r["f1"] for r in rs])[0],
+                _mean_std([r["precision"] for r in rs])[0],
+                _mean_std([r["recall"] for r in rs])[0],
+                100.0 * sum(r["queries"] for r in rs) / frames if frames else float("nan"),
+                int(np.mean([r["train_samples"] for r in rs])),
+                int(np.mean([r["train_sample_steps"] for r in rs])),
+                float(np.mean([r["train_seconds"] for r in rs])),
+                float(np.mean([r["energy_j"] for r in rs])),
+            ]
+        )
+    return format_table(header, out)
+
+
+def plot(rows: list[dict], out_dir: Path) -> list[Path]:
+    """PNG plots of F1, energy and query % per day (mean over seeds, std band when >1 seed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    series = {
+        "f1": ("F1 at conf 0.9 (before training)", lambda r: r["f1"]),
+        "energy": ("training energy per day (J)", lambda r: r["energy_j"]),
+        "queries": (
+            "frames sent to the teacher (%)",
+            lambda r: 100.0 * r["queries"] / max(1, r["frames"]),
+        ),
+    }
+    sources = ",".join(sorted({r["energy_source"] for r in rows}))
+    paths = []
+    for key, (title, get) in series.items():
+        fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+        for method in sorted({r["method"] for r in rows}):
+            days = sorted({r["day"] for r in rows if r["method"] == method})
+            vals = [
+                [
+                    get(r)
+                    for r in rows
+                    if r["method"] == method and r["day"] == d and get(r) is not None
+                ]
+                for d in days
+            ]
+            mean = np.array([np.mean(v) if v else np.nan for v in vals])
+            std = np.array([np.std(v, ddof=1) if len(v) > 1 else 0.0 for v in vals])
+            ax.plot(days, mean, marker="o", label=method)
+            ax.fill_between(days, mean - std, mean + std, alpha=0.2)
+        ax.set_xlabel("day")
+        ax.set_title(title + (f" [{sources}]" if key == "energy" else ""))
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        path = out_dir / f"{key}_per_day.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def render(storage: Path, plots: bool = True) -> str:
+    """The full text report (Table I and per-day table); writes plots under storage/report/."""
+    rows = load_metrics(storage)
+    if not rows:
+        return f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
+    parts = [
+        "Table I (mean over days 4-9; +-std across seeds)",
+        table_one(summarize(rows)),
+        "",
+        "Per day (mean over seeds)",
+        per_day_table(rows),
+    ]
+    if plots:
+        paths = plot(rows, Path(storage) / "report")
+        parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
+    return "\n".join(parts)
