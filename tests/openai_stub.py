@@ -1,0 +1,192 @@
+"""A loopback OpenAI-compatible server for tests and benchmarks: scripted replies, recorded requests.
+
+    with OpenAIStub([rate_limited(2), Reply("nails, avoid, 2, wooden floor")]) as stub:
+        vlm = OpenAIVLM(base_url=stub.base_url, api_key="sk-test")
+        ...
+        assert len(stub.requests) == 2
+
+The script gives the action for each request in order (then `default`), or is a callable
+`(index, body) -> action`. Actions: `Reply` (a chat completion), `Error` (a status with an OpenAI
+error body and headers), `Hang` (answer nothing for a while, then drop the connection).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+
+@dataclass
+class Reply:
+    """A well-formed chat completion whose message is `text`."""
+
+    text: str
+    prompt_tokens: int = 120
+    completion_tokens: int = 9
+    model: str = "gpt-4o-stub"
+
+
+@dataclass
+class Error:
+    """An HTTP error with an OpenAI-style body; `{api_key}` in the message echoes the bearer key."""
+
+    status: int
+    message: str = "stub error"
+    headers: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class Hang:
+    """Send nothing for `seconds` (cut short when the stub stops), then close the connection."""
+
+    seconds: float = 5.0
+
+
+Action = Reply | Error | Hang
+
+
+def rate_limited(retry_after: float | None = None) -> Error:
+    """A 429, with a Retry-After header (seconds) when given."""
+    headers = {} if retry_after is None else {"Retry-After": f"{retry_after:g}"}
+    return Error(429, "Rate limit reached for requests", headers)
+
+
+@dataclass
+class Recorded:
+    """One request the stub received."""
+
+    path: str
+    headers: dict[str, str]
+    body: dict
+    t: float
+
+
+class OpenAIStub:
+    """`POST /v1/chat/completions` on 127.0.0.1 (a free port), as a context manager."""
+
+    def __init__(
+        self,
+        script: list[Action] | Callable[[int, dict], Action] | None = None,
+        default: Action | None = None,
+        latency_s: float = 0.0,
+    ):
+        self.script = script if script is not None else []
+        self.default = default or Reply("crumbs, suck, 1, gray carpet")
+        self.latency_s = latency_s
+        self.requests: list[Recorded] = []
+        self.in_flight = 0
+        self.max_in_flight = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._server: ThreadingHTTPServer | None = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def base_url(self) -> str:
+        """The `base_url` to give an OpenAI client."""
+        assert self._server is not None, "the stub is not running"
+        return f"http://127.0.0.1:{self._server.server_address[1]}/v1"
+
+    def __enter__(self) -> OpenAIStub:
+        stub = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *args: object) -> None:  # keep test output quiet
+                pass
+
+            def do_POST(self) -> None:
+                stub._handle(self)
+
+        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self._server.daemon_threads = True
+        self._thread = threading.Thread(
+            target=self._server.serve_forever, args=(0.05,), daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    def _action(self, index: int, body: dict) -> Action:
+        if callable(self.script):
+            return self.script(index, body)
+        return self.script[index] if index < len(self.script) else self.default
+
+    def _handle(self, h: BaseHTTPRequestHandler) -> None:
+        length = int(h.headers.get("Content-Length") or 0)
+        raw = h.rfile.read(length) if length else b""
+        try:
+            body = json.loads(raw or b"{}")
+        except ValueError:
+            body = {}
+        with self._lock:
+            index = len(self.requests)
+            self.requests.append(Recorded(h.path, dict(h.headers.items()), body, time.time()))
+            self.in_flight += 1
+            self.max_in_flight = max(self.max_in_flight, self.in_flight)
+        try:
+            if h.path.rstrip("/") != "/v1/chat/completions":
+                self._send(h, 404, {"error": {"message": f"no route {h.path}"}})
+                return
+            action = self._action(index, body)
+            if self.latency_s:
+                self._stop.wait(self.latency_s)
+            if isinstance(action, Hang):
+                self._stop.wait(action.seconds)
+                h.close_connection = True
+                return
+            if isinstance(action, Error):
+                key = h.headers.get("Authorization", "").removeprefix("Bearer ")
+                err = {"message": action.message.replace("{api_key}", key), "type": "stub_error"}
+                self._send(h, action.status, {"error": err}, action.headers)
+                return
+            self._send(h, 200, _completion(action, body, index))
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the client gave up (e.g. its timeout fired): nothing to answer
+        finally:
+            with self._lock:
+                self.in_flight -= 1
+
+    @staticmethod
+    def _send(h: BaseHTTPRequestHandler, status: int, payload: dict, headers=None) -> None:
+        data = json.dumps(payload).encode()
+        h.send_response(status)
+        h.send_header("Content-Type", "application/json")
+        h.send_header("Content-Length", str(len(data)))
+        for k, v in (headers or {}).items():
+            h.send_header(k, v)
+        h.end_headers()
+        h.wfile.write(data)
+
+
+def _completion(reply: Reply, body: dict, index: int) -> dict:
+    return {
+        "id": f"chatcmpl-stub-{index}",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": reply.model,
+        "choices": [
+            {
+                "index": 0,
+                "message": {"role": "assistant", "content": reply.text},
+                "finish_reason": "stop",
+            }
+        ],
+        "usage": {
+            "prompt_tokens": reply.prompt_tokens,
+            "completion_tokens": reply.completion_tokens,
+            "total_tokens": reply.prompt_tokens + reply.completion_tokens,
+        },
+    }

@@ -1,0 +1,195 @@
+"""The paper's teacher: GPT-4o (or any OpenAI-compatible VLM endpoint) via the official SDK."""
+
+from __future__ import annotations
+
+import base64
+import email.utils
+import logging
+import os
+import re
+import time
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+
+from vlmvac.teacher.base import (
+    TeacherError,
+    TeacherFailed,
+    TeacherRateLimited,
+    TeacherReply,
+    TeacherTimeout,
+)
+from vlmvac.teacher.prompt import PROMPT_VERSION, render_prompt
+from vlmvac.types import Frame
+
+log = logging.getLogger(__name__)
+
+REDACTED = "[REDACTED]"
+_KEY_LIKE = re.compile(r"sk-[A-Za-z0-9_\-*.]{6,}")
+_RETRY_STATUSES = {408, 409, 429}
+
+
+def png_data_url(image: np.ndarray) -> str:
+    """An RGB uint8 image as a base64 PNG data URL."""
+    arr = np.ascontiguousarray(image)
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", arr)
+    if not ok:
+        raise ValueError(f"could not PNG-encode an image of shape {image.shape}")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
+
+
+def retry_after_s(headers: object) -> float | None:
+    """Seconds a response asks us to wait (`retry-after-ms`, `retry-after` seconds or HTTP date)."""
+    get = getattr(headers, "get", None)
+    if get is None:
+        return None
+    ms = get("retry-after-ms")
+    if ms is not None:
+        try:
+            return max(float(ms) / 1000.0, 0.0)
+        except ValueError:
+            pass
+    value = get("retry-after")
+    if value is None:
+        return None
+    try:
+        return max(float(value), 0.0)
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    return max(when.timestamp() - time.time(), 0.0)
+
+
+class OpenAIVLM:
+    """Asks an OpenAI-compatible chat endpoint the paper's prompt about one frame, with retries.
+
+    Retries (exponential backoff, `Retry-After` honoured, every wait capped at `max_backoff_s`) on
+    429, 408/409, 5xx, timeouts and connection errors; other errors fail at once. The API key is
+    never shown in reprs, logs or exceptions.
+    """
+
+    name = "openai"
+
+    def __init__(
+        self,
+        model: str = "gpt-4o",
+        base_url: str | None = None,
+        api_key: str | None = None,
+        timeout_s: float = 30.0,
+        max_retries: int = 4,
+        backoff_s: float = 1.0,
+        max_backoff_s: float = 30.0,
+        sleep: Callable[[float], None] = time.sleep,
+        max_tokens: int = 60,
+        image_detail: str = "auto",
+        prompt_version: str = PROMPT_VERSION,
+    ):
+        import openai  # the SDK is only needed by this teacher
+
+        key = api_key or os.environ.get("OPENAI_API_KEY", "")
+        if not key:
+            if base_url is None:
+                raise TeacherError("no OpenAI API key: set OPENAI_API_KEY or pass api_key")
+            key = "EMPTY"  # local OpenAI-compatible servers (vLLM, Ollama) ignore the key
+        self._secret = key
+        self.model = model
+        self.base_url = base_url
+        self.timeout_s = float(timeout_s)
+        self.max_retries = int(max_retries)
+        self.backoff_s = float(backoff_s)
+        self.max_backoff_s = float(max_backoff_s)
+        self.sleep = sleep
+        self.max_tokens = max_tokens
+        self.image_detail = image_detail
+        self.prompt_version = prompt_version
+        self.prompt = render_prompt(prompt_version)
+        self._openai = openai
+        self._client = openai.OpenAI(
+            api_key=key, base_url=base_url, timeout=self.timeout_s, max_retries=0
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"OpenAIVLM(model={self.model!r}, base_url={self.base_url!r}, api_key={REDACTED!r}, "
+            f"timeout_s={self.timeout_s}, max_retries={self.max_retries})"
+        )
+
+    def redact(self, text: str) -> str:
+        """`text` with the API key (and anything that looks like an OpenAI key) masked."""
+        if self._secret and self._secret != "EMPTY":
+            text = text.replace(self._secret, REDACTED)
+        return _KEY_LIKE.sub(REDACTED, text)
+
+    def ask(self, frame: Frame) -> TeacherReply:
+        """Ask about one frame; TeacherTimeout/RateLimited/Failed once the retries run out."""
+        image = {"url": png_data_url(frame.image), "detail": self.image_detail}
+        content = [{"type": "text", "text": self.prompt}, {"type": "image_url", "image_url": image}]
+        messages = [{"role": "user", "content": content}]
+        t0 = time.perf_counter()
+        attempts = self.max_retries + 1
+        for attempt in range(attempts):
+            try:
+                resp = self._client.chat.completions.create(
+                    model=self.model, messages=messages, temperature=0, max_tokens=self.max_tokens
+                )
+                return self._reply(resp, time.perf_counter() - t0)
+            except self._openai.OpenAIError as e:
+                kind, wait, message = self._classify(e)
+            # Raised outside the except block so the SDK error (which may quote the key) is not
+            # even kept as __context__.
+            if wait is None or attempt == attempts - 1:
+                tries = f"after {attempt + 1} attempt{'s' if attempt else ''}"
+                raise _ERRORS[kind](
+                    f"{self.model} on frame {frame.frame_id!r}: {message} ({tries})"
+                )
+            delay = min(wait if wait >= 0 else self._backoff(attempt), self.max_backoff_s)
+            n = self.max_retries
+            log.warning("%s: %s; retry %d/%d in %.2fs", self.model, message, attempt + 1, n, delay)
+            self.sleep(delay)
+        raise AssertionError("unreachable")
+
+    def _backoff(self, attempt: int) -> float:
+        return self.backoff_s * (2.0**attempt)
+
+    def _classify(self, e: Exception) -> tuple[str, float | None, str]:
+        """(kind, wait, message); wait: None = don't retry, -1 = backoff, else seconds."""
+        oa = self._openai
+        if isinstance(e, oa.APITimeoutError):
+            return "timeout", -1.0, f"timed out after {self.timeout_s:g}s"
+        if isinstance(e, oa.APIConnectionError):
+            return "failed", -1.0, f"connection error: {self.redact(str(e))}"
+        if isinstance(e, oa.APIStatusError):
+            status = e.status_code
+            text = f"HTTP {status}: {self.redact(str(getattr(e, 'message', e)))}"
+            if status in _RETRY_STATUSES or status >= 500:
+                after = retry_after_s(e.response.headers)
+                kind = "rate_limited" if status == 429 else "failed"
+                return kind, (-1.0 if after is None else after), text
+            return "failed", None, text
+        return "failed", None, f"{type(e).__name__}: {self.redact(str(e))}"
+
+    def _reply(self, resp: object, latency_s: float) -> TeacherReply:
+        choices = getattr(resp, "choices", None) or []
+        message = getattr(choices[0], "message", None) if choices else None
+        usage = getattr(resp, "usage", None)
+        return TeacherReply(
+            raw=(getattr(message, "content", None) or "").strip(),
+            latency_s=latency_s,
+            prompt_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
+            completion_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
+            model=getattr(resp, "model", None) or self.model,
+            prompt_version=self.prompt_version,
+        )
+
+
+_ERRORS: dict[str, type[TeacherError]] = {
+    "timeout": TeacherTimeout,
+    "rate_limited": TeacherRateLimited,
+    "failed": TeacherFailed,
+}

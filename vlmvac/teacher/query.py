@@ -1,0 +1,148 @@
+"""Ask the teacher about a batch of frames, concurrently, within a query budget, never raising."""
+
+from __future__ import annotations
+
+import logging
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+
+from vlmvac.teacher.base import Grounder, Teacher, TeacherError, TeacherReply
+from vlmvac.teacher.label import to_label
+from vlmvac.teacher.parse import AnswerParseError, ParsedAnswer, parse_answer
+from vlmvac.types import Frame, Label
+
+log = logging.getLogger(__name__)
+
+STATUSES = ("ok", "parse_error", "deferred", "failed")
+
+
+@dataclass
+class TeacherResult:
+    """What asking the teacher about one frame gave: a label, or why there is none."""
+
+    frame_id: str
+    status: str  # "ok" | "parse_error" | "deferred" | "failed"
+    raw: str = ""
+    label: Label | None = None
+    error: str = ""
+    latency_s: float = 0.0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    cached: bool = False
+    model: str = ""
+    prompt_version: str = ""
+
+
+def _ask(teacher: Teacher, frame: Frame) -> tuple[TeacherReply | None, ParsedAnswer | None, str]:
+    """(reply, parsed, error) for one frame; runs in a worker thread."""
+    try:
+        reply = teacher.ask(frame)
+    except TeacherError as e:
+        return None, None, f"{type(e).__name__}: {e}"
+    except Exception as e:  # a broken teacher must not sink the batch
+        log.exception(
+            "teacher %s crashed on frame %s", getattr(teacher, "name", "?"), frame.frame_id
+        )
+        return None, None, f"{type(e).__name__}: {e}"
+    try:
+        return reply, parse_answer(reply.raw), ""
+    except AnswerParseError as e:
+        return reply, None, str(e)
+
+
+def _finish(
+    frame: Frame,
+    grounder: Grounder,
+    reply: TeacherReply | None,
+    parsed: ParsedAnswer | None,
+    error: str,
+) -> TeacherResult:
+    """Ground and label an answered frame (in the calling thread: grounding is CPU work)."""
+    if reply is None:
+        return TeacherResult(frame.frame_id, "failed", error=error)
+    res = TeacherResult(
+        frame.frame_id,
+        "parse_error",
+        reply.raw,
+        None,
+        error,
+        reply.latency_s,
+        reply.prompt_tokens,
+        reply.completion_tokens,
+        reply.cached,
+        reply.model,
+        reply.prompt_version,
+    )
+    if parsed is None:
+        return res
+    try:
+        boxes = scores = None
+        if parsed.action == "avoid":
+            boxes, scores = grounder.ground(frame, parsed.item, parsed.count)
+        res.label = to_label(parsed, boxes, frame.image.shape[:2], scores)
+    except Exception as e:
+        log.warning("grounding %r on frame %s failed: %s", parsed.item, frame.frame_id, e)
+        res.status, res.error = "failed", f"grounding failed: {type(e).__name__}: {e}"
+        return res
+    res.status = "ok"
+    if parsed.action == "avoid" and len(res.label.boxes) == 0:
+        res.error = f"no box grounded for {parsed.item!r}"
+    return res
+
+
+def query_frames(
+    frames: list[Frame],
+    teacher: Teacher,
+    grounder: Grounder,
+    max_queries: int | None = None,
+    concurrency: int = 4,
+    progress: bool = False,
+) -> list[TeacherResult]:
+    """Ask about the first `max_queries` frames (the rest are "deferred"), results in input order.
+
+    At most `concurrency` questions are in flight; parse errors and transport failures are
+    recorded in the results, never raised. Avoid answers are grounded in this thread.
+    """
+    if concurrency < 1:
+        raise ValueError(f"concurrency must be >= 1, got {concurrency}")
+    n_ask = len(frames) if max_queries is None else max(0, min(int(max_queries), len(frames)))
+    results: list[TeacherResult | None] = [None] * len(frames)
+    for i in range(n_ask, len(frames)):
+        results[i] = TeacherResult(
+            frames[i].frame_id, "deferred", error=f"over the query budget of {n_ask}"
+        )
+    bar = None
+    if progress and n_ask:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_ask, desc="teacher", unit="frame")
+    try:
+        with ThreadPoolExecutor(max_workers=min(concurrency, max(n_ask, 1))) as pool:
+            pending: dict[Future, int] = {
+                pool.submit(_ask, teacher, frames[i]): i for i in range(n_ask)
+            }
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    i = pending.pop(fut)
+                    results[i] = _finish(frames[i], grounder, *fut.result())
+                    if bar is not None:
+                        bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return [r for r in results if r is not None]
+
+
+def summarize(results: list[TeacherResult]) -> dict:
+    """Counts per status, tokens actually spent (cache hits excluded) and mean latency of asks."""
+    asked = [r for r in results if r.status in ("ok", "parse_error")]
+    fresh = [r for r in asked if not r.cached]
+    out: dict = {s: sum(r.status == s for r in results) for s in STATUSES}
+    out.update(
+        cached=sum(r.cached for r in asked),
+        prompt_tokens=sum(r.prompt_tokens for r in fresh),
+        completion_tokens=sum(r.completion_tokens for r in fresh),
+        mean_latency_s=(sum(r.latency_s for r in fresh) / len(fresh)) if fresh else 0.0,
+    )
+    return out
