@@ -24,9 +24,16 @@ RUN_OPTIONS = {
     "frames_per_day": "frames per virtual day (the paper: about 270)",
     "image_size": "frame side in pixels for the synthetic world and the student",
     "gate_threshold": "a frame goes to the teacher when no student box reaches this confidence",
-    "teacher": "teacher backend: simulated (offline, answers from the world's truth)",
+    "teacher": "teacher backend: simulated (offline, answers from the world's truth) or openai "
+    "(any OpenAI-compatible chat endpoint: GPT-4o, vLLM, Ollama, LM Studio; key from OPENAI_API_KEY)",
+    "teacher_model": "model name sent to the OpenAI-compatible endpoint",
+    "teacher_base_url": "OpenAI-compatible endpoint, e.g. http://localhost:11434/v1 (default: OpenAI)",
+    "teacher_timeout_s": "per-request timeout of the VLM teacher (seconds)",
+    "teacher_api_key_secret": "name of a Prefect Secret block holding the API key (for deployments)",
+    "teacher_concurrency": "teacher requests in flight at once",
     "teacher_error_rate": "simulated teacher: fraction of wrong answers",
-    "grounder": "grounding backend: simulated",
+    "grounder": "grounding backend: simulated, owlvit or owlv2 (local weights only)",
+    "grounder_model": "local folder (or HF cache id) of the OWL-ViT/OWLv2 weights",
     "max_queries_per_day": "teacher budget per day; uncertain frames beyond it are recorded as deferred",
     "embedder": "answer embeddings: minilm (all-MiniLM-L6-v2, bundled) or tfidf (model-free)",
     "buffer_size": "replay buffer size (frames trained each night)",
@@ -34,8 +41,10 @@ RUN_OPTIONS = {
     "epochs": "training epochs per night",
     "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
     "threads": "torch CPU threads (0: up to 2)",
-    "source": "frame source: world (the synthetic household)",
+    "source": "frame source: world (the synthetic household), folder:PATH (image files; "
+    "subfolders are days in name order), video:PATH[@K] (every K-th frame)",
 }
+OPTIONAL_TYPES = {"max_queries_per_day": int}  # options whose default is None; others are str
 DEMO = {"frames_per_day": 270, "epochs": 12, "max_train_seconds": 14.0}
 
 
@@ -43,9 +52,7 @@ def _add_run_options(p: argparse.ArgumentParser, defaults: dict | None = None) -
     base = RunConfig()
     for name, help_ in RUN_OPTIONS.items():
         default = (defaults or {}).get(name, getattr(base, name))
-        kind = (
-            int if default is None else type(default)
-        )  # only max_queries_per_day defaults to None
+        kind = OPTIONAL_TYPES.get(name, str) if default is None else type(default)
         p.add_argument(
             f"--{name.replace('_', '-')}",
             dest=name,

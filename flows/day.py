@@ -11,6 +11,17 @@ from prefect.cache_policies import NO_CACHE
 from vlmvac import day as steps
 from vlmvac.config import RunConfig
 
+
+def _query_teacher(cfg: RunConfig, frames: list, gated: steps.Gated) -> list:
+    """Resolve the API key from a Prefect Secret block (never a flow parameter), then ask."""
+    key = None
+    if cfg.teacher_api_key_secret:
+        from prefect.blocks.system import Secret
+
+        key = Secret.load(cfg.teacher_api_key_secret).get()
+    return steps.query_teacher(cfg, frames, gated, api_key=key)
+
+
 # Coarse tasks, one per stage: Prefect costs ~10 ms a task, so never one task per frame.
 # Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
 _opts = dict(cache_policy=NO_CACHE, persist_result=False)
@@ -20,7 +31,7 @@ TASKS = {
     # A real teacher is a remote API: per-frame failures are recorded inside the task; the task
     # retries only when the whole step fails (e.g. the endpoint is down).
     "query_teacher": task(
-        steps.query_teacher,
+        _query_teacher,
         name="query-teacher",
         retries=3,
         retry_delay_seconds=[10, 30, 90],

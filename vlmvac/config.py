@@ -29,10 +29,15 @@ class RunConfig:
     gate_threshold: float = 0.9
     # teacher
     teacher: str = "simulated"
+    teacher_model: str = "gpt-4o"
+    teacher_base_url: str | None = None
+    teacher_timeout_s: float = 30.0
+    teacher_api_key_secret: str | None = None  # name of a Prefect Secret block holding the key
     teacher_error_rate: float = 0.03
     teacher_concurrency: int = 4
     max_queries_per_day: int | None = None
     grounder: str = "simulated"
+    grounder_model: str | None = None
     # replay
     embedder: str = "minilm"
     buffer_size: int = 300

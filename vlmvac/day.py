@@ -121,12 +121,24 @@ def save_student(student, path: Path) -> None:
 
 
 def ingest(cfg: RunConfig, day: int) -> Ingested:
-    """Load the day's frames from the source and store each image once, content-addressed."""
+    """Load the day's frames (plus yesterday's deferred ones) and store each image once."""
     source = make_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size)
     loaded = source.load_day(day)
+    frames = _deferred_from(cfg, source, day - 1) + loaded.frames
     images = open_pool(cfg).images
-    shas = [images.put(f.image) for f in loaded.frames]
-    return Ingested(loaded.frames, shas, source.has_truth, loaded.skipped)
+    shas = [images.put(f.image) for f in frames]
+    return Ingested(frames, shas, source.has_truth, loaded.skipped)
+
+
+def _deferred_from(cfg: RunConfig, source, day: int) -> list[Frame]:
+    """Frames the teacher budget deferred on `day`: they are gated (and asked) again today."""
+    if day < 1:
+        return []
+    rows = open_pool(cfg).read(
+        "experiences", "run_id = ? AND day = ? AND status = 'deferred'", [cfg.run_id, day]
+    )
+    wanted = set(rows.column("frame_id").to_pylist())
+    return [f for f in source.load_day(day).frames if f.frame_id in wanted] if wanted else []
 
 
 def gate(cfg: RunConfig, day: int, frames: list[Frame]) -> Gated:
@@ -137,17 +149,46 @@ def gate(cfg: RunConfig, day: int, frames: list[Frame]) -> Gated:
     return Gated(dets, scores, scores < cfg.gate_threshold)
 
 
-def query_teacher(cfg: RunConfig, frames: list[Frame], gated: Gated) -> list:
+def make_teacher_for(cfg: RunConfig, api_key: str | None = None):
+    """The run's teacher; a real (paid) teacher sits behind the reply cache under the storage root."""
+    from vlmvac.teacher import make_teacher
+
+    if cfg.teacher == "simulated":
+        return make_teacher("simulated", seed=cfg.seed, error_rate=cfg.teacher_error_rate)
+    kw = {
+        "model": cfg.teacher_model,
+        "base_url": cfg.teacher_base_url,
+        "timeout_s": cfg.teacher_timeout_s,
+    }
+    if api_key:
+        kw["api_key"] = api_key
+    return make_teacher(cfg.teacher, cache_dir=cfg.storage / "teacher_cache", **kw)
+
+
+def make_grounder_for(cfg: RunConfig):
+    """The run's grounder (OWL-ViT weights from `grounder_model`, a local path)."""
+    from vlmvac.teacher import make_grounder
+
+    if cfg.grounder == "simulated":
+        return make_grounder("simulated", seed=cfg.seed)
+    return make_grounder(
+        cfg.grounder, **({"model_path": cfg.grounder_model} if cfg.grounder_model else {})
+    )
+
+
+def query_teacher(
+    cfg: RunConfig, frames: list[Frame], gated: Gated, api_key: str | None = None
+) -> list:
     """Ask the teacher about the uncertain frames (within the day's query budget)."""
-    from vlmvac.teacher import make_grounder, make_teacher, query_frames
+    from vlmvac.teacher import query_frames
 
     asked = [f for f, q in zip(frames, gated.queried) if q]
-    teacher = make_teacher(cfg.teacher, seed=cfg.seed, error_rate=cfg.teacher_error_rate)
-    grounder = make_grounder(cfg.grounder, seed=cfg.seed)
+    if not asked:
+        return []
     return query_frames(
         asked,
-        teacher,
-        grounder,
+        make_teacher_for(cfg, api_key),
+        make_grounder_for(cfg),
         max_queries=cfg.max_queries_per_day,
         concurrency=cfg.teacher_concurrency,
     )
@@ -236,20 +277,25 @@ def _experience_row(keys: dict, r, sha: str) -> dict:
     }
 
 
-def evaluate(cfg: RunConfig, ing: Ingested, gated: Gated, results: list) -> dict:
-    """F1 of the student that gated the day, i.e. before tonight's training.
+def evaluate(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, results: list) -> dict:
+    """F1 of the student that gated the day's new frames, i.e. before tonight's training.
 
-    Against the world's true labels on every frame (when the source has truth), and against the
-    teacher's labels on the frames the teacher labelled (as the paper did with GPT-4o).
+    Against the world's true labels on every new frame (when the source has truth), and against
+    the teacher's labels on the new frames the teacher labelled (as the paper did with GPT-4o).
+    Frames carried over from yesterday's deferred queue are not scored again.
     """
     from vlmvac.metrics import evaluate as prf1
 
     out: dict = {}
-    if ing.has_truth and ing.frames:
-        m = prf1(gated.detections, [f.truth for f in ing.frames], conf=cfg.gate_threshold)
+    index = {f.frame_id: i for i, f in enumerate(ing.frames) if f.day == day}
+    if ing.has_truth and index:
+        m = prf1(
+            [gated.detections[i] for i in index.values()],
+            [ing.frames[i].truth for i in index.values()],
+            conf=cfg.gate_threshold,
+        )
         out.update(f1=m.f1, precision=m.precision, recall=m.recall)
-    index = {f.frame_id: i for i, f in enumerate(ing.frames)}
-    ok = [r for r in results if r.status == "ok" and r.label is not None]
+    ok = [r for r in results if r.status == "ok" and r.label is not None and r.frame_id in index]
     if ok:
         m = prf1(
             [gated.detections[index[r.frame_id]] for r in ok],
@@ -451,7 +497,7 @@ def run_day(cfg: RunConfig, day: int, progress: bool = False, step=_direct) -> d
     gated = run("gate", gate, cfg, day, ing.frames)
     results = run("query_teacher", query_teacher, cfg, ing.frames, gated)
     counts = run("append_to_pool", append_to_pool, cfg, day, ing, gated, results)
-    scores = run("evaluate", evaluate, cfg, ing, gated, results)
+    scores = run("evaluate", evaluate, cfg, day, ing, gated, results)
     buf = run("build_buffer", build_buffer, cfg, day)
     trained = run("fine_tune", fine_tune, cfg, day, buf, progress)
     return step("record_metrics", record_metrics)(cfg, day, ing, counts, scores, trained, t)

@@ -1,0 +1,103 @@
+import json
+
+import pytest
+
+from flows.cli import build_parser, main
+from vlmvac.pool import Pool
+
+
+@pytest.mark.parametrize("cmd", ["demo", "backfill", "day", "report", "sql", "serve"])
+def test_every_subcommand_explains_itself(cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([cmd, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--storage" in out and "(default:" in out
+
+
+def test_backfill_options_reach_the_config():
+    args = build_parser().parse_args(
+        [
+            "backfill",
+            "--methods",
+            "replay,naive",
+            "--seeds",
+            "0,2",
+            "--frames-per-day",
+            "20",
+            "--max-queries-per-day",
+            "5",
+            "--teacher-base-url",
+            "http://127.0.0.1:1/v1",
+        ]
+    )
+    assert args.methods == ["replay", "naive"] and args.seeds == [0, 2]
+    assert args.frames_per_day == 20 and args.max_queries_per_day == 5
+    assert args.teacher_base_url == "http://127.0.0.1:1/v1"
+
+
+def test_unknown_method_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["backfill", "--methods", "replay,magic"])
+    assert "unknown method(s) magic" in capsys.readouterr().err
+
+
+def _metrics(tmp_path):
+    Pool(tmp_path).write_day(
+        "daily_metrics",
+        "replay-s0",
+        1,
+        [
+            {
+                "method": "replay",
+                "seed": 0,
+                "room": "gray carpet",
+                "f1": 0.5,
+                "frames": 10,
+                "queries": 4,
+                "deferred": 0,
+                "parse_errors": 0,
+                "train_samples": 4,
+                "train_steps": 1,
+                "train_sample_steps": 4,
+                "train_seconds": 0.1,
+                "energy_j": 1.0,
+                "energy_source": "estimate",
+                "wall_seconds": 1.0,
+            }
+        ],
+    )
+
+
+def test_sql_reads_and_formats(tmp_path, capsys):
+    _metrics(tmp_path)
+    q = "SELECT day, method, f1, queries FROM daily_metrics"
+    assert main(["sql", q, "--storage", str(tmp_path), "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) == [
+        {"day": 1, "method": "replay", "f1": 0.5, "queries": 4}
+    ]
+    assert main(["sql", q, "--storage", str(tmp_path), "--format", "csv"]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == "day,method,f1,queries"
+
+
+@pytest.mark.parametrize(
+    "q",
+    [
+        "DROP VIEW daily_metrics",
+        "INSERT INTO daily_metrics SELECT * FROM daily_metrics",
+        "ATTACH 'x.db'",
+        "COPY daily_metrics TO 'out.csv'",
+    ],
+)
+def test_sql_refuses_writes(tmp_path, capsys, q):
+    _metrics(tmp_path)
+    assert main(["sql", q, "--storage", str(tmp_path)]) == 2
+    assert "read-only" in capsys.readouterr().err
+    assert Pool(tmp_path).read("daily_metrics").num_rows == 1
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_sql_error_is_a_message_not_a_traceback(tmp_path, capsys):
+    _metrics(tmp_path)
+    assert main(["sql", "SELECT nope FROM daily_metrics", "--storage", str(tmp_path)]) == 1
+    assert "vlmvac sql:" in capsys.readouterr().err

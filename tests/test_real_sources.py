@@ -1,0 +1,111 @@
+"""A day from real frames: image folders and video through an OpenAI-compatible teacher on loopback."""
+
+import cv2
+import numpy as np
+from openai_stub import OpenAIStub, Reply
+from test_teacher_owlvit import tiny_owl
+
+from vlmvac import day as steps
+from vlmvac.config import RunConfig
+from vlmvac.pool import Pool
+
+TINY = dict(image_size=96, epochs=1, max_train_seconds=3.0, embedder="tfidf", threads=1)
+
+
+def _folder(root, days=1, n=4):
+    rng = np.random.default_rng(0)
+    for d in range(days):
+        sub = root / f"day{d + 1}"
+        sub.mkdir(parents=True)
+        for i in range(n):
+            cv2.imwrite(str(sub / f"img{i}.png"), rng.integers(0, 255, (64, 80, 3), dtype=np.uint8))
+    return root
+
+
+def test_folder_day_with_openai_teacher_and_owlvit(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test-not-a-real-key")
+    frames = _folder(tmp_path / "frames")
+    (tmp_path / "owl").mkdir()
+    owl = tiny_owl(tmp_path / "owl", "owlvit")
+    with OpenAIStub(default=Reply("Sure: ring, avoid, 2, wooden floor.")) as stub:
+        cfg = RunConfig(
+            storage=tmp_path / "store",
+            method="naive",
+            source=f"folder:{frames}",
+            teacher="openai",
+            teacher_base_url=stub.base_url,
+            teacher_model="gpt-4o",
+            grounder="owlvit",
+            grounder_model=owl,
+            **TINY,
+        )
+        row = steps.run_day(cfg, 1)
+        assert len(stub.requests) == 4
+        exp = Pool(cfg.storage).read("experiences").to_pylist()
+        assert {e["status"] for e in exp} == {"ok"} and {e["item"] for e in exp} == {"ring"}
+        assert all(
+            len(e["boxes"]) == 8 and e["model"].startswith("gpt-4o") and e["prompt_tokens"] > 0
+            for e in exp
+        )
+        assert (
+            row["f1"] is None and row["f1_teacher"] is not None
+        )  # no truth: scored vs the teacher
+        # re-running the day asks the teacher nothing: every reply comes from the cache
+        steps.run_day(cfg, 1)
+        assert len(stub.requests) == 4
+        assert all(e["cached"] for e in Pool(cfg.storage).read("experiences").to_pylist())
+        assert "sk-test-not-a-real-key" not in "".join(
+            p.read_text(errors="ignore") for p in cfg.storage.rglob("*.json")
+        )
+
+
+def test_video_day_with_openai_teacher(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
+    path = tmp_path / "run.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (80, 64))
+    for i in range(12):
+        w.write(np.full((64, 80, 3), 20 * i, np.uint8))
+    w.release()
+    with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as stub:
+        cfg = RunConfig(
+            storage=tmp_path / "store",
+            method="naive",
+            source=f"video:{path}@4",
+            teacher="openai",
+            teacher_base_url=stub.base_url,
+            **TINY,
+        )
+        row = steps.run_day(cfg, 1)
+    assert row["frames"] == 3 and row["queries"] == 3 and row["train_samples"] == 3
+    labels = Pool(cfg.storage).read("experiences").to_pylist()
+    assert all(
+        e["boxes"] == [0.0, 0.0, 80.0, 64.0] and e["classes"] == [1] for e in labels
+    )  # full frame
+
+
+def test_budget_defers_frames_to_the_next_day(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
+    frames = _folder(tmp_path / "frames", days=2, n=3)
+    with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as stub:
+        cfg = RunConfig(
+            storage=tmp_path / "store",
+            method="naive",
+            source=f"folder:{frames}",
+            teacher="openai",
+            teacher_base_url=stub.base_url,
+            max_queries_per_day=2,
+            teacher_concurrency=1,
+            **TINY,
+        )
+        day1 = steps.run_day(cfg, 1)
+        assert day1["queries"] == 2 and day1["deferred"] == 1 and len(stub.requests) == 2
+        deferred = (
+            Pool(cfg.storage)
+            .read("experiences", "status = 'deferred'")
+            .column("frame_id")
+            .to_pylist()
+        )
+        day2 = steps.run_day(cfg, 2)
+    ids = Pool(cfg.storage).read("frames", "day = 2").column("frame_id").to_pylist()
+    assert deferred[0] in ids and len(ids) == 4  # yesterday's deferred frame is gated again today
+    assert day2["frames"] == 4 and day2["queries"] <= 2
