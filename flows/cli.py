@@ -42,7 +42,8 @@ RUN_OPTIONS = {
     "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
     "threads": "torch CPU threads (0: up to 2)",
     "source": "frame source: world (the synthetic household), folder:PATH (image files; "
-    "subfolders are days in name order), video:PATH[@K] (every K-th frame)",
+    "subfolders are days in name order), video:PATH[@K] (every K-th frame), "
+    "rosbag:PATH[#TOPIC][@K] (a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
 }
 OPTIONAL_TYPES = {"max_queries_per_day": int}  # options whose default is None; others are str
 DEMO = {"frames_per_day": 270, "epochs": 12, "max_train_seconds": 14.0}
