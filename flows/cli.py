@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
-from vlmvac.config import METHODS, RunConfig, default_storage
+from vlmvac.config import METHODS, PAPER_METHODS, RunConfig, default_storage
 
 # Run options shared by every command that runs days: RunConfig field -> help.
 RUN_OPTIONS = {
@@ -37,6 +37,7 @@ RUN_OPTIONS = {
     "max_queries_per_day": "teacher budget per day; uncertain frames beyond it are recorded as deferred",
     "embedder": "answer embeddings: minilm (all-MiniLM-L6-v2, bundled) or tfidf (model-free)",
     "buffer_size": "replay buffer size (frames trained each night)",
+    "image_features": "image features that vision-replay clusters: colour, student",
     "n_clusters": "k-means clusters for language replay",
     "epochs": "training epochs per night",
     "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
@@ -106,9 +107,9 @@ def cmd_backfill(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    args.days, args.methods, args.seeds = 9, list(METHODS), [0]
+    args.days, args.methods, args.seeds = 9, list(PAPER_METHODS), [0]
     print(
-        f"vlmvac demo: 9 virtual days x {', '.join(METHODS)} on the synthetic world, storage {args.storage}"
+        f"vlmvac demo: 9 virtual days x {', '.join(PAPER_METHODS)} on the synthetic world, storage {args.storage}"
     )
     return cmd_backfill(args)
 
@@ -246,9 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--methods",
         type=_methods,
-        default=list(METHODS),
-        help="comma-separated: replay (language k-means replay), naive (today only, warm), "
-        "cumulative (everything, from scratch) (default: all three)",
+        default=list(PAPER_METHODS),
+        help="comma-separated: replay (language k-means replay, the paper), naive (today only, "
+        "warm), cumulative (everything, from scratch), random (uniform draw, same buffer size), "
+        "balanced (equal per teacher-named item and floor), vision-replay (k-means on image "
+        "features) (default: replay,naive,cumulative)",
     )
     b.add_argument(
         "--seeds",

@@ -9,7 +9,7 @@ def _cands(n_per_group=40, groups=6, days=3, dim=8, seed=0):
     g = np.repeat(np.arange(groups), n_per_group)
     emb = (centers[g] + rng.normal(size=(len(g), dim))).astype(np.float32)
     day = rng.integers(1, days + 1, size=len(g))
-    return Candidates([f"f{i}" for i in range(len(g))], day, emb), g
+    return Candidates([f"f{i}" for i in range(len(g))], day, emb, [f"item{x}" for x in g]), g
 
 
 def test_balanced_sample_takes_equal_share_per_group():
@@ -46,6 +46,26 @@ def test_naive_takes_only_today_and_cumulative_everything():
 
 
 def test_replay_with_fewer_frames_than_clusters():
-    cands = Candidates(["a", "b"], np.array([1, 1]), np.eye(2, dtype=np.float32))
+    cands = Candidates(["a", "b"], np.array([1, 1]), np.eye(2, dtype=np.float32), ["x", "y"])
     sel = make_strategy("replay", 300, 20).select(cands, 1, 0)
     assert sorted(sel.index.tolist()) == [0, 1]
+
+
+def test_random_draws_buffer_size_uniformly_from_everything():
+    cands, _ = _cands()
+    sel = make_strategy("random", buffer_size=50).select(cands, day=3, seed=0)
+    assert len(sel.index) == len(np.unique(sel.index)) == 50
+    assert set(cands.day[sel.index]) == {1, 2, 3}
+
+
+def test_balanced_takes_equal_share_per_teacher_named_group():
+    cands, truth = _cands(n_per_group=40, groups=4)
+    cands.groups = [f"item{g}" for g in truth[:80]] + ["rare"] * 2 + ["item3"] * 78
+    sel = make_strategy("balanced", buffer_size=40).select(cands, day=3, seed=0)
+    counts = {g: sum(cands.groups[i] == g for i in sel.index) for g in set(cands.groups)}
+    assert counts == {"item0": 10, "item1": 10, "item3": 10, "rare": 2}  # 40 // 4 groups
+
+
+def test_vision_replay_clusters_image_features():
+    s = make_strategy("vision-replay", 60, 6)
+    assert s.features == "image" and make_strategy("replay").features == "language"

@@ -6,7 +6,8 @@ import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-METHODS = ("replay", "naive", "cumulative")
+METHODS = ("replay", "naive", "cumulative", "random", "balanced", "vision-replay")
+PAPER_METHODS = ("replay", "naive", "cumulative")
 
 
 def default_storage() -> Path:
@@ -40,6 +41,7 @@ class RunConfig:
     grounder_model: str | None = None
     # replay
     embedder: str = "minilm"
+    image_features: str = "colour"  # what vision-replay clusters
     buffer_size: int = 300
     n_clusters: int = 20
     # student

@@ -336,24 +336,35 @@ def embed_day(cfg: RunConfig, day: int) -> int:
     return len(ok)
 
 
+def _features(cfg: RunConfig, kind: str | None, rows: list[dict]) -> np.ndarray:
+    """What a clustering strategy clusters: answer embeddings or image features of each row."""
+    if kind == "language" and rows:
+        return np.asarray([r["embedding"] for r in rows], np.float32)
+    if kind == "image" and rows:
+        from vlmvac.features import make_image_features
+
+        images = open_pool(cfg).images
+        return make_image_features(cfg.image_features).extract(
+            [images.get(r["image_sha"]) for r in rows]
+        )
+    return np.zeros((len(rows), 0), np.float32)
+
+
 def build_buffer(cfg: RunConfig, day: int) -> Buffer:
     """Pick tonight's training frames with the run's strategy and record them in the pool."""
     from vlmvac.replay import Candidates, make_strategy
 
     strategy = make_strategy(cfg.method, cfg.buffer_size, cfg.n_clusters)
-    if strategy.needs_embeddings:
-        embed_day(cfg, day)
+    embed_day(cfg, day)  # every run embeds its answers: the pool stays queryable by meaning
     pool = open_pool(cfg)
     rows = pool.read(
         "experiences", "run_id = ? AND day <= ? AND status = 'ok'", [cfg.run_id, day]
     ).to_pylist()
-    emb = (
-        np.asarray([r["embedding"] for r in rows], np.float32)
-        if strategy.needs_embeddings and rows
-        else np.zeros((len(rows), 0), np.float32)
-    )
     cands = Candidates(
-        [r["frame_id"] for r in rows], np.asarray([r["day"] for r in rows], np.int64), emb
+        [r["frame_id"] for r in rows],
+        np.asarray([r["day"] for r in rows], np.int64),
+        _features(cfg, strategy.features, rows),
+        [f"{r['item']} | {r['floor']}" for r in rows],
     )
     sel = strategy.select(cands, day, cfg.seed)
     chosen = [rows[i] for i in sel.index]

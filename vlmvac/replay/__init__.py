@@ -1,11 +1,21 @@
-"""Which experiences train tonight's student: language replay and the paper's two baselines."""
+"""Which experiences train tonight's student: language replay, the paper's baselines, and more.
+
+replay         k-means over the teacher's answer embeddings, a balanced draw per cluster (the paper)
+vision-replay  the same over image features (the paper's vision baseline)
+random         a uniform draw from everything queried so far, same buffer size
+balanced       an equal draw per teacher-named (item, floor)
+naive          only today's queried frames, warm start
+cumulative     every queried frame so far, from the base model
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+
+from vlmvac.config import METHODS
 
 
 @dataclass
@@ -14,7 +24,8 @@ class Candidates:
 
     frame_id: list[str]
     day: np.ndarray  # (N,) int
-    embedding: np.ndarray  # (N, D) float32; may be (N, 0) for strategies that ignore it
+    features: np.ndarray  # (N, D) float32 of the strategy's `features` kind; (N, 0) when none
+    groups: list[str] = field(default_factory=list)  # teacher-named "item | floor" per entry
 
     def __len__(self) -> int:
         return len(self.frame_id)
@@ -33,7 +44,7 @@ class Strategy(Protocol):
 
     name: str
     warm_start: bool  # fine-tune yesterday's student (True) or train the base model anew (False)
-    needs_embeddings: bool
+    features: str | None  # "language" (answer embeddings), "image" (image features) or None
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection: ...
 
@@ -59,21 +70,53 @@ def balanced_sample(groups: np.ndarray, buffer_size: int, seed: int) -> np.ndarr
 
 
 @dataclass
-class LanguageReplay:
-    """The paper's replay: k-means over answer embeddings, a balanced draw per cluster."""
+class ClusterReplay:
+    """The paper's replay: k-means over features, a balanced draw per cluster."""
 
     buffer_size: int = 300
     n_clusters: int = 20
     name: str = "replay"
+    features: str | None = "language"
     warm_start: bool = True
-    needs_embeddings: bool = True
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         if len(cands) == 0:
             return Selection(np.zeros((0,), np.int64), np.zeros((0,), np.int64))
-        labels = kmeans_labels(cands.embedding, self.n_clusters, seed + day)
+        labels = kmeans_labels(cands.features, self.n_clusters, seed + day)
         index = balanced_sample(labels, self.buffer_size, seed * 1000 + day)
         return Selection(index, labels[index])
+
+
+@dataclass
+class RandomReplay:
+    """Baseline: a uniform draw of buffer_size frames from everything queried so far."""
+
+    buffer_size: int = 300
+    name: str = "random"
+    features: str | None = None
+    warm_start: bool = True
+
+    def select(self, cands: Candidates, day: int, seed: int) -> Selection:
+        rng = np.random.default_rng(seed * 1000 + day)
+        n = min(self.buffer_size, len(cands))
+        return Selection(np.sort(rng.choice(len(cands), size=n, replace=False)))
+
+
+@dataclass
+class BalancedReplay:
+    """Baseline: an equal draw per teacher-named (item, floor), no embeddings needed."""
+
+    buffer_size: int = 300
+    name: str = "balanced"
+    features: str | None = None
+    warm_start: bool = True
+
+    def select(self, cands: Candidates, day: int, seed: int) -> Selection:
+        if len(cands) == 0:
+            return Selection(np.zeros((0,), np.int64))
+        _, groups = np.unique(np.asarray(cands.groups), return_inverse=True)
+        index = balanced_sample(groups, self.buffer_size, seed * 1000 + day)
+        return Selection(index, groups[index].astype(np.int64))
 
 
 @dataclass
@@ -81,8 +124,8 @@ class NaiveFineTuning:
     """Baseline: only the frames queried today, fine-tuned warm from yesterday's student."""
 
     name: str = "naive"
+    features: str | None = None
     warm_start: bool = True
-    needs_embeddings: bool = False
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         return Selection(np.flatnonzero(cands.day == day))
@@ -93,19 +136,25 @@ class CumulativeLearning:
     """Baseline: every frame queried so far, trained from the base model each day."""
 
     name: str = "cumulative"
+    features: str | None = None
     warm_start: bool = False
-    needs_embeddings: bool = False
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         return Selection(np.flatnonzero(cands.day <= day))
 
 
 def make_strategy(name: str, buffer_size: int = 300, n_clusters: int = 20) -> Strategy:
-    """A strategy by method name (`replay`, `naive`, `cumulative`)."""
+    """A strategy by method name (see the module docstring)."""
     if name == "replay":
-        return LanguageReplay(buffer_size=buffer_size, n_clusters=n_clusters)
+        return ClusterReplay(buffer_size, n_clusters)
+    if name == "vision-replay":
+        return ClusterReplay(buffer_size, n_clusters, name="vision-replay", features="image")
+    if name == "random":
+        return RandomReplay(buffer_size)
+    if name == "balanced":
+        return BalancedReplay(buffer_size)
     if name == "naive":
         return NaiveFineTuning()
     if name == "cumulative":
         return CumulativeLearning()
-    raise ValueError(f"unknown method {name!r}; choose replay, naive or cumulative")
+    raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
