@@ -1,0 +1,144 @@
+"""Clustering scores on constructed clusterings with known answers, and the study's plumbing."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from vlmvac.cluster_eval import (
+    ari,
+    cluster_scores,
+    language_features,
+    nmi,
+    purity,
+    run_cluster_eval,
+    save_cluster_mosaic,
+    study_frames,
+    teacher_texts,
+    true_class,
+    weighted_purity,
+)
+from vlmvac.embed import make_embedder
+from vlmvac.replay import kmeans_labels
+from vlmvac.teacher import ParsedAnswer, TeacherReply
+
+
+def test_perfect_clustering_scores_one_whatever_the_ids():
+    truth = ["a", "a", "b", "b", "c", "c"]
+    pred = [7, 7, 3, 3, 5, 5]
+    assert cluster_scores(truth, pred) == {
+        "purity": 1.0,
+        "weighted_purity": 1.0,
+        "nmi": 1.0,
+        "ari": 1.0,
+    }
+
+
+def test_mixed_clustering_by_hand():
+    truth = [0, 0, 0, 1, 1, 2]
+    pred = [0, 0, 1, 1, 1, 1]
+    # cluster 0 = {0, 0}: 1.0; cluster 1 = {0, 1, 1, 2}: 2/4. Mean 0.75; weighted (2 + 2) / 6.
+    assert purity(truth, pred) == pytest.approx(0.75)
+    assert weighted_purity(truth, pred) == pytest.approx(4 / 6)
+
+
+def test_independent_clustering_nmi_zero_ari_negative():
+    truth, pred = [0, 0, 1, 1], [0, 1, 0, 1]
+    # Contingency all ones: sum C(n_ij, 2) = 0, expected index = 2 * 2 / C(4, 2) = 2/3, max = 2.
+    assert ari(truth, pred) == pytest.approx((0 - 2 / 3) / (2 - 2 / 3))  # -0.5
+    assert nmi(truth, pred) == pytest.approx(0.0, abs=1e-12)
+    assert purity(truth, pred) == pytest.approx(0.5)
+    # One cluster holding everything: purity is the largest class share.
+    assert purity([0, 0, 0, 1], [0, 0, 0, 0]) == pytest.approx(0.75)
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="true labels"):
+        purity([0, 1], [0])
+    with pytest.raises(ValueError, match="1-D"):
+        purity([(0, 1), (1, 0)], [0, 1])
+
+
+def test_study_frames_balanced_by_room_with_all_categories():
+    frames = study_frames(0, 10, image_size=32)
+    rooms = [f.room for f in frames]
+    assert [rooms.count(r) for r in dict.fromkeys(rooms)] == [4, 3, 3]
+    assert len({f.frame_id for f in frames}) == 10
+    assert true_class(frames[0]) == f"{frames[0].truth.item} | {frames[0].truth.floor}"
+    items = {f.truth.item for f in study_frames(0, 84, image_size=32)}
+    assert len(items) == 12
+
+
+class _Garbled:
+    def ask(self, frame):
+        return TeacherReply("I'm sorry, I can't tell.", 0.0)
+
+
+def test_unparseable_answers_kept_as_raw_text():
+    frames = study_frames(0, 3, image_size=32)
+    assert teacher_texts(frames, 0, teacher=_Garbled()) == ["I'm sorry, I can't tell."] * 3
+    parsed = teacher_texts(frames, 0)
+    assert all(isinstance(a, ParsedAnswer) for a in parsed)
+
+
+def test_language_features_cluster_consistent_answers_perfectly():
+    kinds = [
+        ParsedAnswer("crumbs", "suck", 1, "gray carpet"),
+        ParsedAnswer("nails", "avoid", 2, "wooden floor"),
+        ParsedAnswer("lego", "avoid", 1, "zigzag carpet"),
+    ]
+    answers = [kinds[i % 3] for i in range(12)] + ["garbled reply"]
+    truth = [i % 3 for i in range(12)] + [3]
+    x = language_features(answers, make_embedder("tfidf"))
+    assert x.shape == (13, 512)
+    assert np.allclose(x[0], x[3]) and not np.allclose(x[0], x[1])
+    assert purity(truth, kmeans_labels(x, 4, 0)) == 1.0
+    fields = language_features(answers, make_embedder("tfidf"), fields=True)
+    assert fields.shape == (13, 1024)
+    assert np.allclose(np.linalg.norm(fields, axis=1), 1.0, atol=1e-5)
+
+
+def test_run_cluster_eval_tiny_json_shape(tmp_path):
+    out = run_cluster_eval(
+        frames=42,
+        clusters=6,
+        seed=0,
+        features=["language", "colour"],
+        embedder="tfidf",
+        mosaic_dir=tmp_path,
+    )
+    json.dumps(out)
+    assert (out["frames"], out["clusters"], out["seed"]) == (42, 6, 0)
+    assert set(out["features"]) == {"language", "colour"}
+    for scores in out["features"].values():
+        assert {"purity", "weighted_purity", "nmi", "ari", "seconds"} <= set(scores)
+        assert 0.0 < scores["purity"] <= 1.0 and 0.0 < scores["weighted_purity"] <= 1.0
+    assert out["features"]["language"]["embedder"] == "tfidf"
+    assert (tmp_path / "clusters_language.png").is_file()
+
+
+def test_run_cluster_eval_with_given_student_and_resnet_needs_weights():
+    from vlmvac.student import BuiltinStudent
+
+    out = run_cluster_eval(
+        frames=9, clusters=3, features=["student"], student=BuiltinStudent(image_size=32, seed=0)
+    )
+    assert out["features"]["student"]["dim"] == 32 + 64 + 128
+    assert "train_seconds" not in out["features"]["student"]
+    with pytest.raises(ValueError, match="resnet50_weights"):
+        run_cluster_eval(frames=9, clusters=3, features=["resnet50"])
+    with pytest.raises(ValueError, match="unknown features"):
+        run_cluster_eval(frames=9, clusters=3, features=["pixels"])
+
+
+def test_mosaic_rows_and_size(tmp_path):
+    frames = study_frames(0, 12, image_size=32)
+    labels = [0] * 6 + [1] * 4 + [2] * 2
+    path = save_cluster_mosaic(
+        frames, labels, tmp_path / "m.png", clusters_shown=2, per_cluster=3, tile=40
+    )
+    img = cv2.imread(str(path))
+    assert img.shape == (2 * (18 + 40 + 12), 3 * 40, 3)
+    with pytest.raises(ValueError):
+        save_cluster_mosaic(frames, labels[:-1], tmp_path / "x.png")
