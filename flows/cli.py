@@ -74,6 +74,17 @@ def _add_storage(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_workers(p: argparse.ArgumentParser) -> None:
+    default = min(2, os.cpu_count() or 1)
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default,
+        help="runs (method x seed) side by side, one torch thread each "
+        f"(default: {default}, one per core up to 2)",
+    )
+
+
 def _config(args: argparse.Namespace, **over) -> dict:
     d = {name: getattr(args, name) for name in RUN_OPTIONS}
     d["storage"] = str(args.storage)
@@ -100,7 +111,7 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     from vlmvac import report
 
     t0 = time.perf_counter()
-    backfill(_config(args), args.days, args.methods, args.seeds, args.force)
+    backfill(_config(args), args.days, args.methods, args.seeds, args.force, args.workers)
     print(report.render(args.storage, plots=not args.no_plots))
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return 0
@@ -239,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_options(d, DEMO)
     d.add_argument("--force", action="store_true", help="redo days that already finished")
+    _add_workers(d)
     d.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     d.set_defaults(func=cmd_demo)
 
@@ -260,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated seeds (default: 0)",
     )
     b.add_argument("--force", action="store_true", help="redo days that already finished")
+    _add_workers(b)
     b.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     _add_run_options(b, DEMO)
     b.set_defaults(func=cmd_backfill)

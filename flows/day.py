@@ -5,6 +5,8 @@ python -m flows.day   # runs day 1 of the default replay run under ./storage
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
@@ -73,24 +75,50 @@ def operating_day(config: dict, day: int) -> dict:
     return row
 
 
+def _run_days(cfg: RunConfig, days: int, force: bool) -> list[dict]:
+    """Days 1..days of one run, in order; finished days are skipped unless forced."""
+    rows = []
+    for day in range(1, days + 1):
+        if not force and steps.day_done(cfg, day):
+            get_run_logger().info(
+                "%s day %d already done, skipped (--force redoes it)", cfg.run_id, day
+            )
+            continue
+        rows.append(operating_day(cfg.to_dict(), day))
+    return rows
+
+
 @flow(name="backfill")
 def backfill(
-    config: dict, days: int, methods: list[str], seeds: list[int], force: bool = False
+    config: dict,
+    days: int,
+    methods: list[str],
+    seeds: list[int],
+    force: bool = False,
+    workers: int = 1,
 ) -> list[dict]:
-    """Run virtual days 1..days in order for every method and seed; finished days are skipped."""
-    logger = get_run_logger()
-    rows = []
-    for seed in seeds:
-        for method in methods:
-            cfg = RunConfig.from_dict({**config, "method": method, "seed": seed, "run_id": ""})
-            for day in range(1, days + 1):
-                if not force and steps.day_done(cfg, day):
-                    logger.info(
-                        "%s day %d already done, skipped (use --force to redo)", cfg.run_id, day
-                    )
-                    continue
-                rows.append(operating_day(cfg.to_dict(), day))
-    return rows
+    """Run virtual days 1..days in order for every method and seed; finished days are skipped.
+
+    With workers > 1, that many runs go side by side (each in its own thread, one torch thread
+    each): on a small CPU one bf16 training thread per core is the fastest layout.
+    """
+    runs = [
+        RunConfig.from_dict(
+            {
+                **config,
+                "method": m,
+                "seed": s,
+                "run_id": "",
+                **({"threads": 1} if workers > 1 else {}),
+            }
+        )
+        for s in seeds
+        for m in methods
+    ]
+    if workers <= 1:
+        return [row for cfg in runs for row in _run_days(cfg, days, force)]
+    with ThreadPoolExecutor(workers) as pool:
+        return [row for rows in pool.map(lambda c: _run_days(c, days, force), runs) for row in rows]
 
 
 @flow(name="nightly")

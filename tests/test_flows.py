@@ -1,4 +1,4 @@
-"""End to end through Prefect: three short days of a replay run, then a backfill that skips them."""
+"""End to end through Prefect: three short days of two runs side by side, then a backfill that skips them."""
 
 import pytest
 
@@ -15,12 +15,16 @@ def test_backfill_three_days_through_prefect(tmp_path):
     from flows.day import backfill
 
     cfg = RunConfig(storage=tmp_path, **TINY).to_dict()  # default embedder: the real MiniLM model
-    rows = backfill(cfg, days=3, methods=["replay"], seeds=[0])
-    assert [r["day"] for r in rows] == [1, 2, 3]
-    assert [r["room"] for r in rows] == ["gray carpet", "wooden floor", "zigzag carpet"]
+    rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
+    assert [(r["run_id"], r["day"]) for r in rows] == [
+        (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
+    ]
+    assert [r["room"] for r in rows[:3]] == ["gray carpet", "wooden floor", "zigzag carpet"]
     pool = Pool(tmp_path)
     metrics = pool.read("daily_metrics").to_pylist()
-    assert [(m["run_id"], m["day"]) for m in metrics] == [("replay-s0", d) for d in (1, 2, 3)]
+    assert sorted((m["run_id"], m["day"]) for m in metrics) == sorted(
+        (r["run_id"], r["day"]) for r in rows
+    )
     emb = pool.read("experiences", "status = 'ok'").column("embedding").to_pylist()
     assert emb and all(len(e) == 384 for e in emb)
 
@@ -39,6 +43,6 @@ def test_backfill_three_days_through_prefect(tmp_path):
         assert step in names, step
 
     # a second backfill finds every day done: nothing reruns, nothing duplicates
-    assert backfill(cfg, days=3, methods=["replay"], seeds=[0]) == []
-    assert pool.read("daily_metrics").num_rows == 3
-    assert pool.read("frames").num_rows == 3 * 14
+    assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0]) == []
+    assert pool.read("daily_metrics").num_rows == 6
+    assert pool.read("frames").num_rows == 6 * 14

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 from typing import Protocol
 
@@ -83,16 +84,19 @@ class TfidfEmbedder:
 
 
 _CACHE: dict[tuple, Embedder] = {}
+_LOCK = threading.Lock()
 
 
 def make_embedder(name: str = "minilm", **kw) -> Embedder:
     """An embedder by name (`minilm`, `tfidf`); loaded once per process."""
     key = (name, tuple(sorted(kw.items())))
-    if key not in _CACHE:
+    with _LOCK:
+        if key in _CACHE:
+            return _CACHE[key]
         if name == "minilm":
             _CACHE[key] = MiniLMEmbedder(**kw)
         elif name == "tfidf":
             _CACHE[key] = TfidfEmbedder(**kw)
         else:
             raise ValueError(f"unknown embedder {name!r}; choose minilm or tfidf")
-    return _CACHE[key]
+        return _CACHE[key]
