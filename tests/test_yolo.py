@@ -1,0 +1,155 @@
+"""The optional YOLOv8n student (ultralytics): trains, predicts, saves and loads with no network."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import logging
+import socket
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vlmvac.student import yolo as yolo_mod
+
+
+@contextlib.contextmanager
+def no_network() -> Iterator[list]:
+    """Record and refuse every DNS lookup and socket connection made inside the block."""
+    attempts: list = []
+
+    def refuse(what: str):
+        def f(*args, **kwargs):
+            attempts.append((what, args[1:2] if what.startswith("socket") else args[:1]))
+            raise OSError(f"network blocked in tests: {what}{args[:2]}")
+
+        return f
+
+    patched = {
+        (socket.socket, "connect"): refuse("socket.connect"),
+        (socket.socket, "connect_ex"): refuse("socket.connect_ex"),
+        (socket, "create_connection"): refuse("create_connection"),
+        (socket, "getaddrinfo"): refuse("getaddrinfo"),
+        (socket, "gethostbyname"): refuse("gethostbyname"),
+    }
+    saved = {k: getattr(*k) for k in patched}
+    for (obj, name), fn in patched.items():
+        setattr(obj, name, fn)
+    try:
+        yield attempts
+    finally:
+        for (obj, name), fn in saved.items():
+            setattr(obj, name, fn)
+
+
+if importlib.util.find_spec("ultralytics") is not None:
+    # ultralytics reads its environment once, at import: set it up before importorskip imports it
+    yolo_mod.offline_env(Path(tempfile.mkdtemp(prefix="vlmvac-test-ultralytics-")))
+with no_network() as IMPORT_ATTEMPTS:
+    pytest.importorskip("ultralytics", reason="ultralytics not installed: pip install -e .[yolo]")
+
+from vlmvac.export import buffer_training_set  # noqa: E402
+from vlmvac.pool import Pool  # noqa: E402
+from vlmvac.student.yolo import YoloStudent  # noqa: E402
+from vlmvac.types import AVOID, SUCK, Label, full_frame_box  # noqa: E402
+
+RUN = "yolo-s0"
+SIZE = 96
+
+
+def tiny_buffer(root: Path, n: int = 8) -> None:
+    """n synthetic frames in a pool: a dark rectangle (avoid) on even frames, plain floor (suck)."""
+    pool = Pool(root)
+    rng = np.random.default_rng(0)
+    exps, buf = [], []
+    keys = {"run_id": RUN, "method": "replay", "seed": 0, "day": 1}
+    for i in range(n):
+        im = np.full((SIZE, SIZE, 3), 150, np.uint8) + rng.integers(
+            0, 20, (SIZE, SIZE, 3), np.uint8
+        )
+        if i % 2 == 0:
+            x, y = 10 + 4 * i, 20 + 3 * i
+            cv2.rectangle(im, (x, y), (x + 30, y + 25), (30, 30, 160), -1)
+            lab = Label(
+                "ring",
+                "avoid",
+                1,
+                "gray carpet",
+                np.array([[x, y, x + 31, y + 26]], np.float32),
+                np.array([AVOID]),
+            )
+        else:
+            lab = Label(
+                "NONE", "suck", 1, "gray carpet", full_frame_box(SIZE, SIZE), np.array([SUCK])
+            )
+        sha = pool.images.put(im)
+        exps.append(
+            {
+                **keys,
+                "frame_id": f"f{i}",
+                "image_sha": sha,
+                "status": "ok",
+                "item": lab.item,
+                "action": lab.action,
+                "count": lab.count,
+                "floor": lab.floor,
+                "boxes": lab.boxes.reshape(-1),
+                "classes": lab.classes.tolist(),
+            }
+        )
+        buf.append({**keys, "frame_id": f"f{i}", "image_sha": sha, "cluster": 0, "source_day": 1})
+    pool.write_day("experiences", RUN, 1, exps)
+    pool.write_day("buffer", RUN, 1, buf)
+
+
+def test_import_made_no_network_attempt() -> None:
+    assert IMPORT_ATTEMPTS == []
+
+
+def test_fit_predict_save_load_offline(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import torch
+
+    tiny_buffer(tmp_path)
+    _, images, labels = buffer_training_set(tmp_path, RUN, 1)
+    torch.set_num_threads(2)
+    with no_network() as attempts:
+        with caplog.at_level(logging.WARNING, logger="vlmvac.student.yolo"):
+            student = YoloStudent(image_size=SIZE)
+        assert "random init" in caplog.text
+        stats = student.fit(images, labels, epochs=1, seed=0)
+        assert torch.get_num_threads() == 2  # ultralytics pins threads; the adapter restores them
+        assert not torch.are_deterministic_algorithms_enabled()
+
+        # one epoch from random init rarely clears 0.01: lower the floor to see boxes at all
+        monkeypatch.setattr(yolo_mod, "MIN_CONF", 1e-4)
+        wide = np.ascontiguousarray(np.concatenate([images[0], images[1][:, :32]], 1)[:64])
+        dets = student.predict([*images, wide], batch_size=4)
+        student.save(tmp_path / "yolo.pt")
+        again = YoloStudent.load(tmp_path / "yolo.pt")
+        dets2 = again.predict([*images, wide], batch_size=4)
+        with pytest.raises(FileNotFoundError):
+            YoloStudent(weights=str(tmp_path / "yolov8n.pt"))  # a bare name must not be fetched
+    assert attempts == []
+
+    assert (stats.epochs, stats.sample_steps) == (1, len(images))
+    assert stats.steps >= 1 and stats.seconds > 0 and np.isfinite(stats.final_loss)
+    assert len(dets) == len(images) + 1
+    assert any(len(d.scores) for d in dets)
+    for d, im in zip(dets, [*images, wide], strict=True):
+        h, w = im.shape[:2]
+        assert d.boxes.dtype == np.float32 and d.boxes.shape == (len(d.scores), 4)
+        assert d.classes.dtype == np.int64 and set(d.classes.tolist()) <= {AVOID, SUCK}
+        assert np.all(d.scores >= 1e-4) and np.all(d.scores <= 1)
+        # boxes are in the frame's own pixels, not the 96 px letterbox
+        assert np.all(d.boxes[:, [0, 2]] >= -1e-3) and np.all(d.boxes[:, [0, 2]] <= w + 1e-3)
+        assert np.all(d.boxes[:, [1, 3]] >= -1e-3) and np.all(d.boxes[:, [1, 3]] <= h + 1e-3)
+    assert again.image_size == SIZE  # read back from the checkpoint's training args
+    for a, b in zip(dets, dets2, strict=True):
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-3)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=0.5)

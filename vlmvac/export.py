@@ -1,0 +1,157 @@
+"""Export labelled frames (or a night's replay buffer) as a YOLO-format detection dataset."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vlmvac.types import CLASS_NAMES, Label
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def yolo_lines(label: Label, height: int, width: int) -> list[str]:
+    """One `cls cx cy w h` line (normalised to [0, 1]) per box, clipped to the image."""
+    boxes = np.asarray(label.boxes, np.float64).reshape(-1, 4)
+    classes = np.asarray(label.classes, np.int64).reshape(-1)
+    if len(boxes) != len(classes):
+        raise ValueError(f"label has {len(boxes)} boxes but {len(classes)} classes")
+    lines = []
+    for (x1, y1, x2, y2), c in zip(boxes, classes, strict=True):
+        x1, x2 = np.clip([x1, x2], 0, width)
+        y1, y2 = np.clip([y1, y2], 0, height)
+        if x2 <= x1 or y2 <= y1:
+            continue  # degenerate (or wholly outside the image): YOLO would reject the file
+        cx, cy = (x1 + x2) / 2 / width, (y1 + y2) / 2 / height
+        w, h = (x2 - x1) / width, (y2 - y1) / height
+        lines.append(f"{int(c)} {cx:.8g} {cy:.8g} {w:.8g} {h:.8g}")
+    return lines
+
+
+def read_yolo_label(path: str | Path, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """A YOLO label file back as pixel xyxy float32 boxes (N, 4) and int64 classes (N,)."""
+    rows = [ln.split() for ln in Path(path).read_text().splitlines() if ln.strip()]
+    if not rows:
+        return np.zeros((0, 4), np.float32), np.zeros((0,), np.int64)
+    a = np.asarray(rows, np.float64)
+    cx, cy, w, h = a[:, 1] * width, a[:, 2] * height, a[:, 3] * width, a[:, 4] * height
+    boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1)
+    return boxes.astype(np.float32), a[:, 0].astype(np.int64)
+
+
+def _split(n: int, val_fraction: float, seed: int) -> np.ndarray:
+    """A boolean mask of the frames that go to `val` (none when val_fraction is 0)."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    is_val = np.zeros(n, bool)
+    if val_fraction > 0 and n >= 2:
+        k = min(max(1, round(val_fraction * n)), n - 1)  # keep both splits non-empty
+        is_val[np.random.default_rng(seed).permutation(n)[:k]] = True
+    return is_val
+
+
+def export_yolo(
+    images: Sequence[np.ndarray],
+    labels: Sequence[Label],
+    out_dir: Path,
+    names: Sequence[str] = CLASS_NAMES,
+    val_fraction: float = 0.0,
+    *,
+    stems: Sequence[str] | None = None,
+    seed: int = 0,
+) -> Path:
+    """Write RGB images and labels as a YOLO dataset under out_dir; returns its data.yaml."""
+    if len(images) != len(labels):
+        raise ValueError(f"{len(images)} images for {len(labels)} labels")
+    if stems is not None and len(stems) != len(images):
+        raise ValueError(f"{len(stems)} stems for {len(images)} images")
+    out_dir = Path(out_dir).resolve()
+    is_val = _split(len(images), val_fraction, seed)
+    splits = ["train", "val"] if is_val.any() else ["train"]
+    for s in splits:
+        (out_dir / "images" / s).mkdir(parents=True, exist_ok=True)
+        (out_dir / "labels" / s).mkdir(parents=True, exist_ok=True)
+    for i, (im, lab) in enumerate(zip(images, labels, strict=True)):
+        im = np.asarray(im)
+        if im.dtype != np.uint8 or im.ndim != 3 or im.shape[2] != 3:
+            raise ValueError(f"image {i}: expected RGB uint8 (H, W, 3), got {im.dtype} {im.shape}")
+        stem = f"{i:06d}"
+        if stems is not None:
+            stem += "_" + _UNSAFE.sub("_", str(stems[i]))[:80]
+        split = "val" if is_val[i] else "train"
+        h, w = im.shape[:2]
+        img_path = out_dir / "images" / split / f"{stem}.png"
+        if not cv2.imwrite(str(img_path), cv2.cvtColor(im, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"could not write {img_path}")
+        lines = yolo_lines(lab, h, w)
+        (out_dir / "labels" / split / f"{stem}.txt").write_text("".join(ln + "\n" for ln in lines))
+    # JSON-quoted scalars are valid YAML and survive odd characters in paths and names
+    q = json.dumps
+    yaml_text = (
+        f"path: {q(str(out_dir))}\n"
+        "train: images/train\n"
+        f"val: images/{'val' if is_val.any() else 'train'}\n"
+        f"nc: {len(names)}\n"
+        "names:\n" + "".join(f"  {i}: {q(str(n))}\n" for i, n in enumerate(names))
+    )
+    data_yaml = out_dir / "data.yaml"
+    data_yaml.write_text(yaml_text)
+    return data_yaml
+
+
+def buffer_training_set(
+    storage: Path, run_id: str, day: int
+) -> tuple[list[str], list[np.ndarray], list[Label]]:
+    """Frame ids, RGB images and teacher labels of the (run_id, day) replay buffer."""
+    from vlmvac.pool import Pool
+
+    pool = Pool(storage)
+    buf = pool.read("buffer", "run_id = ? AND day = ?", [run_id, day]).to_pylist()
+    if not buf:
+        days = pool.days(run_id, "buffer")
+        raise LookupError(
+            f"no replay buffer for run {run_id!r} day {day} in {Path(storage)}; "
+            + (f"buffer days of that run: {days}" if days else "that run has no buffer at all")
+        )
+    ids = sorted({r["frame_id"] for r in buf})
+    marks = ", ".join("?" for _ in ids)
+    exps = pool.read(
+        "experiences",
+        f"run_id = ? AND status = 'ok' AND day <= ? AND frame_id IN ({marks})",
+        [run_id, day, *ids],
+    ).to_pylist()
+    by_frame: dict[str, dict] = {}
+    for e in exps:  # rows come in day order: a later answer for the same frame wins
+        by_frame[e["frame_id"]] = e
+    by_key = {(e["frame_id"], e["day"]): e for e in exps}
+    frame_ids, images, labels = [], [], []
+    missing = []
+    for r in buf:
+        e = by_key.get((r["frame_id"], r["source_day"])) or by_frame.get(r["frame_id"])
+        if e is None:
+            missing.append(r["frame_id"])
+            continue
+        boxes = np.asarray(e["boxes"] or [], np.float32).reshape(-1, 4)
+        classes = np.asarray(e["classes"] or [], np.int64)
+        labels.append(
+            Label(e["item"], e["action"], int(e["count"] or 0), e["floor"], boxes, classes)
+        )
+        images.append(pool.images.get(r["image_sha"]))
+        frame_ids.append(r["frame_id"])
+    if missing:
+        raise LookupError(
+            f"run {run_id!r} day {day}: {len(missing)} buffer frame(s) have no 'ok' experience "
+            f"row, e.g. {missing[:3]}"
+        )
+    return frame_ids, images, labels
+
+
+def export_buffer(storage: Path, run_id: str, day: int, out_dir: Path) -> Path:
+    """Export the (run_id, day) replay buffer with its teacher labels as a YOLO dataset."""
+    frame_ids, images, labels = buffer_training_set(storage, run_id, day)
+    return export_yolo(images, labels, out_dir, stems=frame_ids)
