@@ -147,6 +147,55 @@ def cmd_day(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_cluster_eval(args: argparse.Namespace) -> int:
+    import json
+
+    from vlmvac.cluster_eval import run_cluster_eval
+    from vlmvac.pool import Pool
+    from vlmvac.pool.catalog import format_result
+
+    mosaics = args.storage / "report" / f"clusters-s{args.seed}"
+    res = run_cluster_eval(
+        frames=args.frames,
+        clusters=args.clusters,
+        seed=args.seed,
+        features=args.features,
+        progress=args.format == "table",
+        resnet50_weights=args.resnet50_weights,
+        mosaic_dir=mosaics,
+    )
+    run_id = f"cluster-eval-s{args.seed}"
+    rows = [
+        {
+            "run_id": run_id,
+            "method": "cluster-eval",
+            "seed": args.seed,
+            "day": 0,
+            "feature": name,
+            "frames": res["frames"],
+            "clusters": res["clusters"],
+            **{k: m.get(k) for k in ("purity", "weighted_purity", "nmi", "ari", "seconds")},
+        }
+        for name, m in res["features"].items()
+    ]
+    Pool(args.storage).write_day("cluster_eval", run_id, 0, rows)
+    if args.format == "json":
+        keep = ("purity", "nmi", "ari")
+        print(
+            json.dumps(
+                {"features": {n: {k: m[k] for k in keep} for n, m in res["features"].items()}}
+            )
+        )
+    else:
+        cols = ["feature", "purity", "weighted_purity", "nmi", "ari", "seconds"]
+        print(format_result(cols, [tuple(r[c] for c in cols) for r in rows], "table"))
+        print(
+            f"\n{res['frames']} frames, {res['clusters']} clusters, seed {args.seed}; "
+            f"stored in table cluster_eval; mosaics under {mosaics}"
+        )
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from vlmvac import report
 
@@ -285,6 +334,38 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--seed", type=int, default=0, help="world and model seed (default: 0)")
     _add_run_options(o, DEMO)
     o.set_defaults(func=cmd_day)
+
+    c = sub.add_parser(
+        "cluster-eval",
+        help="the paper's clustering study: do answer embeddings cluster experiences better than image features?",
+    )
+    c.add_argument(
+        "--frames", type=int, default=700, help="world frames across the 3 rooms (default: 700)"
+    )
+    c.add_argument("--clusters", type=int, default=20, help="k-means clusters (default: 20)")
+    c.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    c.add_argument(
+        "--features",
+        type=_csv,
+        default=["language", "student", "colour"],
+        help="comma-separated: language (MiniLM over the teacher's answers), student (the "
+        "student's backbone), colour (OpenCV colour/texture), resnet50 (needs --resnet50-weights) "
+        "(default: language,student,colour)",
+    )
+    c.add_argument(
+        "--resnet50-weights",
+        type=Path,
+        default=None,
+        help="a torchvision ResNet50 weights file (needs torchvision)",
+    )
+    c.add_argument(
+        "--format",
+        choices=("table", "json"),
+        default="table",
+        help="output format (default: table)",
+    )
+    _add_storage(c)
+    c.set_defaults(func=cmd_cluster_eval)
 
     r = sub.add_parser("report", help="Table I, the per-day table and PNG plots from daily_metrics")
     _add_storage(r)

@@ -99,6 +99,21 @@ DAILY_METRICS = pa.schema(
     ]
 )
 
+CLUSTER_EVAL = pa.schema(
+    _KEY
+    + [
+        _f("feature", _STR, False),
+        _f("frames", _I64, False),
+        _f("clusters", _I64, False),
+        _f("purity", _F64),
+        _f("weighted_purity", _F64),
+        _f("nmi", _F64),
+        _f("ari", _F64),
+        _f("seconds", _F64),
+        _f("created_at", _TS, False),
+    ]
+)
+
 RUNS = pa.schema(_KEY + [_f("config_json", _STR, False), _f("created_at", _TS, False)])
 
 TABLES: dict[str, pa.Schema] = {
@@ -107,6 +122,7 @@ TABLES: dict[str, pa.Schema] = {
     "buffer": BUFFER,
     "daily_metrics": DAILY_METRICS,
     "runs": RUNS,
+    "cluster_eval": CLUSTER_EVAL,
 }
 
 EXPERIENCE_STATUSES = ("ok", "parse_error", "deferred", "failed")
