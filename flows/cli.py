@@ -39,6 +39,9 @@ RUN_OPTIONS = {
     "buffer_size": "replay buffer size (frames trained each night)",
     "image_features": "image features that vision-replay clusters: colour, student",
     "n_clusters": "k-means clusters for language replay",
+    "student": "student detector: builtin (compact torch detector, CPU-friendly) or yolov8n "
+    "(ultralytics, pip install -e .[yolo])",
+    "student_weights": "YOLOv8n weights (.pt) to start from; without, yolov8n.yaml from random init",
     "epochs": "training epochs per night",
     "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
     "threads": "torch CPU threads (0: up to 2)",
@@ -193,6 +196,57 @@ def cmd_cluster_eval(args: argparse.Namespace) -> int:
             f"\n{res['frames']} frames, {res['clusters']} clusters, seed {args.seed}; "
             f"stored in table cluster_eval; mosaics under {mosaics}"
         )
+    return 0
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    import cv2
+
+    from vlmvac.day import load_student, run_config
+    from vlmvac.frames import IMAGE_SUFFIXES
+    from vlmvac.pool.images import CorruptImageError, decode_image_file
+    from vlmvac.report import draw_detections
+    from vlmvac.types import CLASS_NAMES
+
+    cfg = run_config(args.storage, args.run)
+    student = load_student(cfg, args.day)
+    paths = (
+        sorted(p for p in args.path.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+        if args.path.is_dir()
+        else [args.path]
+    )
+    out_dir = args.out or args.storage / "predictions" / f"{args.run}-day-{args.day}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for path in paths:
+        try:
+            image = decode_image_file(path)
+        except CorruptImageError as e:
+            print(f"{path}: skipped ({e})")
+            continue
+        dets = student.predict([image])[0]
+        keep = dets.scores >= args.threshold
+        gate = (
+            "confident"
+            if dets.max_score >= cfg.gate_threshold
+            else "uncertain: would ask the teacher"
+        )
+        print(
+            f"{path}: {int(keep.sum())} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})"
+        )
+        for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
+            print(f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]")
+        drawn = draw_detections(image, dets, args.threshold)
+        cv2.imwrite(str(out_dir / f"{path.stem}.png"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+    print(f"drawn to {out_dir}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from vlmvac.export import export_buffer
+
+    data = export_buffer(args.storage, args.run, args.day, args.out)
+    print(f"wrote a YOLO dataset of {args.run} day {args.day}'s buffer: {data}")
+    print(f"train it with: yolo detect train data={data} model=yolov8n.yaml")
     return 0
 
 
@@ -366,6 +420,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_storage(c)
     c.set_defaults(func=cmd_cluster_eval)
+
+    pr = sub.add_parser(
+        "predict", help="run a day's student on an image or a folder; print boxes, draw PNGs"
+    )
+    pr.add_argument("path", type=Path, help="an image file or a folder of images")
+    pr.add_argument(
+        "--run", required=True, help="run id, e.g. replay-s0 (see: vlmvac sql 'SELECT * FROM runs')"
+    )
+    pr.add_argument("--day", type=int, required=True, help="use the student trained after this day")
+    pr.add_argument(
+        "--threshold",
+        type=float,
+        default=0.5,
+        help="draw and print boxes at or above this confidence (default: 0.5)",
+    )
+    pr.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the drawn PNGs (default: STORAGE/predictions/RUN-day-N)",
+    )
+    _add_storage(pr)
+    pr.set_defaults(func=cmd_predict)
+
+    ex = sub.add_parser("export", help="write a day's replay buffer as a dataset (YOLO format)")
+    ex.add_argument("out", type=Path, help="output folder")
+    ex.add_argument(
+        "--format", choices=("yolo",), default="yolo", help="dataset format (default: yolo)"
+    )
+    ex.add_argument("--run", required=True, help="run id, e.g. replay-s0")
+    ex.add_argument("--day", type=int, required=True, help="the day whose buffer to export")
+    _add_storage(ex)
+    ex.set_defaults(func=cmd_export)
 
     r = sub.add_parser("report", help="Table I, the per-day table and PNG plots from daily_metrics")
     _add_storage(r)

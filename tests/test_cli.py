@@ -101,3 +101,38 @@ def test_sql_error_is_a_message_not_a_traceback(tmp_path, capsys):
     _metrics(tmp_path)
     assert main(["sql", "SELECT nope FROM daily_metrics", "--storage", str(tmp_path)]) == 1
     assert "vlmvac sql:" in capsys.readouterr().err
+
+
+def test_predict_and_export_a_finished_day(tmp_path, capsys):
+    import cv2
+
+    from vlmvac import day as steps
+    from vlmvac.config import RunConfig
+
+    cfg = RunConfig(
+        storage=tmp_path,
+        method="naive",
+        frames_per_day=14,
+        image_size=96,
+        epochs=1,
+        max_train_seconds=3.0,
+        embedder="tfidf",
+        threads=1,
+    )
+    steps.run_day(cfg, 1)
+    images = tmp_path / "imgs"
+    images.mkdir()
+    frame = steps.ingest(cfg, 2).frames[0]
+    cv2.imwrite(str(images / "a.png"), cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+    (images / "b.png").write_bytes(b"not an image")
+    out = tmp_path / "drawn"
+    args = ["--run", "naive-s0", "--day", "1", "--storage", str(tmp_path)]
+    assert main(["predict", str(images), *args, "--out", str(out), "--threshold", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "a.png:" in text and "max " in text and "b.png: skipped" in text
+    assert cv2.imread(str(out / "a.png")).shape == (96, 96, 3)
+    assert main(["export", str(tmp_path / "yolo"), "--format", "yolo", *args]) == 0
+    assert (tmp_path / "yolo" / "data.yaml").exists()
+    assert len(list((tmp_path / "yolo").rglob("*.txt"))) == len(
+        Pool(tmp_path).read("buffer", "day = 1").to_pylist()
+    )

@@ -45,7 +45,8 @@ class RunConfig:
     buffer_size: int = 300
     n_clusters: int = 20
     # student
-    student: str = "builtin"
+    student: str = "builtin"  # or "yolov8n" (pip install -e .[yolo])
+    student_weights: str | None = None  # YOLOv8n .pt to start from; none: yolov8n.yaml, random init
     epochs: int = 15
     max_train_seconds: float = 40.0
     threads: int = 0  # 0: torch's choice capped at 2

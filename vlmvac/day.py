@@ -88,11 +88,23 @@ def checkpoint_path(cfg: RunConfig, day: int) -> Path:
     return cfg.storage / "checkpoints" / cfg.run_id / f"day-{day}.pt"
 
 
-def new_student(cfg: RunConfig):
-    """The base student (randomly initialised from the run's seed)."""
-    from vlmvac.student import BuiltinStudent
+def _student_class(cfg: RunConfig):
+    if cfg.student == "builtin":
+        from vlmvac.student import BuiltinStudent
 
-    return BuiltinStudent(image_size=cfg.image_size, seed=cfg.seed)
+        return BuiltinStudent
+    if cfg.student == "yolov8n":
+        from vlmvac.student.yolo import YoloStudent
+
+        return YoloStudent
+    raise ValueError(f"unknown student {cfg.student!r}; choose builtin or yolov8n")
+
+
+def new_student(cfg: RunConfig):
+    """The base student: the built-in detector from the run's seed, or YOLOv8n (weights or yaml)."""
+    if cfg.student == "yolov8n":
+        return _student_class(cfg)(weights=cfg.student_weights, image_size=cfg.image_size)
+    return _student_class(cfg)(image_size=cfg.image_size, seed=cfg.seed)
 
 
 def load_student(cfg: RunConfig, day: int):
@@ -104,15 +116,13 @@ def load_student(cfg: RunConfig, day: int):
         raise FileNotFoundError(
             f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
         )
-    from vlmvac.student import BuiltinStudent
-
-    return BuiltinStudent.load(path)
+    return _student_class(cfg).load(path)
 
 
 def save_student(student, path: Path) -> None:
     """Save atomically: a crash never leaves a half-written checkpoint."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_name(path.stem + ".partial.pt")
     student.save(tmp)
     os.replace(tmp, path)
 
@@ -486,6 +496,14 @@ def register_run(cfg: RunConfig) -> None:
 
 def _direct(name: str, fn):
     return fn
+
+
+def run_config(storage: Path, run_id: str) -> RunConfig:
+    """The configuration a run was registered with (its storage root is the one given)."""
+    rows = open_pool(RunConfig(storage=storage)).read("runs", "run_id = ?", [run_id]).to_pylist()
+    if not rows:
+        raise LookupError(f"no run {run_id!r} under {storage}")
+    return RunConfig.from_dict({**json.loads(rows[-1]["config_json"]), "storage": storage})
 
 
 def run_day(cfg: RunConfig, day: int, progress: bool = False, step=_direct) -> dict:
