@@ -45,6 +45,7 @@ TASKS = {
     "evaluate": task(steps.evaluate, name="evaluate", **_opts),
     "build_buffer": task(steps.build_buffer, name="build-buffer", **_opts),
     "fine_tune": task(steps.fine_tune, name="fine-tune", **_opts),
+    "evaluate_holdout": task(steps.evaluate_holdout, name="evaluate-holdout", **_opts),
     "record_metrics": task(
         steps.record_metrics, name="record-metrics", retries=2, retry_delay_seconds=2, **_opts
     ),

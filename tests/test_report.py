@@ -55,3 +55,28 @@ def test_render_writes_plots_and_says_when_empty(tmp_path):
     assert "Table I" in text and "replay" in text
     for name in ("f1_per_day.png", "energy_per_day.png", "queries_per_day.png"):
         assert (tmp_path / "report" / name).stat().st_size > 1000
+
+
+def test_forgetting_from_holdout_rows():
+    import numpy as np
+
+    from vlmvac.report import accuracy_matrix
+
+    def h(day, room, f1):
+        return {
+            "run_id": "naive-s0",
+            "method": "naive",
+            "seed": 0,
+            "day": day,
+            "room": room,
+            "f1": f1,
+        }
+
+    holdout = [h(1, "gray", 0.5), h(2, "gray", 0.3), h(2, "wood", 0.6)]
+    a, rooms = accuracy_matrix(holdout, "naive-s0")
+    assert rooms == ["gray", "wood"]
+    np.testing.assert_allclose(a, [[0.5, np.nan], [0.3, 0.6]])
+    rows = [_row("naive", 0, d, 0.5, 10) for d in (1, 2)]
+    s = summarize(rows, holdout=holdout)[0]
+    assert math.isclose(s["forgetting"], 0.2) and math.isclose(s["bwt"], -0.2)
+    assert math.isclose(s["holdout_f1"], 0.45)

@@ -1,7 +1,7 @@
 """One operating day as plain functions, in the order data flows through them.
 
 ingest -> gate -> query_teacher -> append_to_pool -> evaluate -> build_buffer -> fine_tune
--> record_metrics. `flows/day.py` wraps each step in a Prefect task; `run_day` chains them
+-> evaluate_holdout -> record_metrics. `flows/day.py` wraps each step in a Prefect task; `run_day` chains them
 without Prefect. Every step that writes replaces its (run, day) partition, so re-running a day
 (after a crash, or on purpose) never duplicates rows.
 """
@@ -431,6 +431,38 @@ def fine_tune(cfg: RunConfig, day: int, buf: Buffer, progress: bool = False) -> 
     return Trained(str(path), len(imgs), steps, sample_steps, seconds, meter.joules, meter.source)
 
 
+def evaluate_holdout(cfg: RunConfig, day: int, trained: Trained) -> list[dict]:
+    """F1 of tonight's student on a fixed held-out set of every room seen so far (forgetting)."""
+    if cfg.holdout_frames <= 0 or cfg.source != "world":
+        return []
+    from vlmvac.metrics import evaluate as prf1
+    from vlmvac.world import make_frames, room_for_day
+
+    student = load_student(cfg, day)
+    rows = []
+    for room in dict.fromkeys(room_for_day(d) for d in range(1, day + 1)):
+        frames = make_frames(
+            cfg.seed, room, cfg.holdout_frames, cfg.image_size, tag=f"holdout-{room}"
+        )
+        m = prf1(
+            student.predict([f.image for f in frames]),
+            [f.truth for f in frames],
+            conf=cfg.gate_threshold,
+        )
+        rows.append(
+            {
+                **_keys(cfg, day),
+                "room": room,
+                "frames": len(frames),
+                "f1": m.f1,
+                "precision": m.precision,
+                "recall": m.recall,
+            }
+        )
+    open_pool(cfg).write_day("holdout_metrics", cfg.run_id, day, rows)
+    return rows
+
+
 def record_metrics(
     cfg: RunConfig,
     day: int,
@@ -529,6 +561,7 @@ def run_day(cfg: RunConfig, day: int, progress: bool = False, step=_direct) -> d
     scores = run("evaluate", evaluate, cfg, day, ing, gated, results)
     buf = run("build_buffer", build_buffer, cfg, day)
     trained = run("fine_tune", fine_tune, cfg, day, buf, progress)
+    run("evaluate_holdout", evaluate_holdout, cfg, day, trained)
     return step("record_metrics", record_metrics)(cfg, day, ing, counts, scores, trained, t)
 
 

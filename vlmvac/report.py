@@ -18,6 +18,34 @@ def load_metrics(storage: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["method"], r["seed"], r["day"]))
 
 
+def load_holdout(storage: Path) -> list[dict]:
+    """Every `holdout_metrics` row: each night's student scored on every room seen so far."""
+    from vlmvac.pool import Pool
+
+    return Pool(storage).read("holdout_metrics").to_pylist()
+
+
+def accuracy_matrix(rows: list[dict], run_id: str) -> tuple[np.ndarray, list[str]]:
+    """A[day index, room] = held-out F1 of the student after that day (NaN: room not seen yet)."""
+    rs = [r for r in rows if r["run_id"] == run_id]
+    days = sorted({r["day"] for r in rs})
+    rooms = list(dict.fromkeys(r["room"] for r in sorted(rs, key=lambda r: r["day"])))
+    a = np.full((len(days), len(rooms)), np.nan)
+    for r in rs:
+        a[days.index(r["day"]), rooms.index(r["room"])] = r["f1"]
+    return a, rooms
+
+
+def forgetting_by_run(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Forgetting, backward transfer and final average F1 of each run (Avalanche's definitions)."""
+    from vlmvac.forgetting import summarize as cl_summary
+
+    return {
+        run: cl_summary(accuracy_matrix(rows, run)[0])
+        for run in sorted({r["run_id"] for r in rows})
+    }
+
+
 def _mean_std(values: list) -> tuple[float, float]:
     """Mean and sample std of the values that are not None/NaN (NaN when there are none)."""
     v = np.asarray([x for x in values if x is not None and not np.isnan(x)], np.float64)
@@ -33,8 +61,12 @@ def _seed_mean(rows: list[dict], seed: int, key: str, days: tuple[int, int]) -> 
     return float(np.mean(vals)) if vals else None
 
 
-def summarize(rows: list[dict], eval_days: tuple[int, int] = (4, 9)) -> list[dict]:
-    """Table I per method: mean F1 over eval_days (+- std across seeds), energy, compute, queries."""
+def summarize(
+    rows: list[dict], eval_days: tuple[int, int] = (4, 9), holdout: list[dict] | None = None
+) -> list[dict]:
+    """Table I per method: mean F1 over eval_days (+- std across seeds), energy, compute, queries,
+    and, from the held-out rooms, forgetting and backward transfer (mean over seeds)."""
+    cl = forgetting_by_run(holdout) if holdout else {}
     by_method: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
         by_method[r["method"]].append(r)
@@ -52,6 +84,7 @@ def summarize(rows: list[dict], eval_days: tuple[int, int] = (4, 9)) -> list[dic
                 100.0 * sum(r["queries"] for r in sel) / frames if frames else float("nan")
             )
         sources = sorted({r["energy_source"] for r in rs})
+        runs = [cl[r] for r in sorted({r["run_id"] for r in rs}) if r in cl]
         out.append(
             {
                 "method": method,
@@ -65,6 +98,9 @@ def summarize(rows: list[dict], eval_days: tuple[int, int] = (4, 9)) -> list[dic
                 "train_sample_steps": int(sum(r["train_sample_steps"] for r in rs) / len(seeds)),
                 "train_seconds": float(sum(r["train_seconds"] for r in rs) / len(seeds)),
                 **blocks,
+                "forgetting": _mean_std([c["forgetting"] for c in runs])[0],
+                "bwt": _mean_std([c["bwt"] for c in runs])[0],
+                "holdout_f1": _mean_std([c["average_accuracy"] for c in runs])[0],
             }
         )
     return out
@@ -104,6 +140,9 @@ def table_one(summary: list[dict]) -> str:
         "query% d1-3",
         "d4-6",
         "d7-9",
+        "forgetting",
+        "BWT",
+        "holdout F1",
     ]
     rows = [
         [
@@ -119,6 +158,9 @@ def table_one(summary: list[dict]) -> str:
             s["query_pct_d1-3"],
             s["query_pct_d4-6"],
             s["query_pct_d7-9"],
+            s["forgetting"],
+            s["bwt"],
+            s["holdout_f1"],
         ]
         for s in summary
     ]
@@ -217,7 +259,7 @@ def render(storage: Path, plots: bool = True) -> str:
         return f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
     parts = [
         "Table I (mean over days 4-9; +-std across seeds)",
-        table_one(summarize(rows)),
+        table_one(summarize(rows, holdout=load_holdout(storage))),
         "",
         "Per day (mean over seeds)",
         per_day_table(rows),

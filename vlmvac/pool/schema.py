@@ -99,6 +99,17 @@ DAILY_METRICS = pa.schema(
     ]
 )
 
+HOLDOUT_METRICS = pa.schema(
+    _KEY
+    + [
+        _f("room", _STR, False),
+        _f("frames", _I64, False),
+        _f("f1", _F64),
+        _f("precision", _F64),
+        _f("recall", _F64),
+    ]
+)
+
 CLUSTER_EVAL = pa.schema(
     _KEY
     + [
@@ -122,6 +133,7 @@ TABLES: dict[str, pa.Schema] = {
     "buffer": BUFFER,
     "daily_metrics": DAILY_METRICS,
     "runs": RUNS,
+    "holdout_metrics": HOLDOUT_METRICS,
     "cluster_eval": CLUSTER_EVAL,
 }
 
