@@ -337,11 +337,11 @@ def embed_day(cfg: RunConfig, day: int) -> int:
     rows = table.to_pylist()
     ok = [r for r in rows if r["status"] == "ok"]
     if ok:
-        vecs = make_embedder(cfg.embedder).embed(
-            [answer_text(r["item"], r["action"], r["count"], r["floor"]) for r in ok]
-        )
-        for r, v in zip(ok, vecs):
-            r["embedding"] = v.tolist()
+        texts = [answer_text(r["item"], r["action"], r["count"], r["floor"]) for r in ok]
+        unique = list(dict.fromkeys(texts))  # answers repeat a lot: embed each wording once
+        vecs = dict(zip(unique, make_embedder(cfg.embedder).embed(unique)))
+        for r, t in zip(ok, texts):
+            r["embedding"] = vecs[t].tolist()
         pool.write_day("experiences", cfg.run_id, day, rows)
     return len(ok)
 

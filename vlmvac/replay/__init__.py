@@ -52,9 +52,12 @@ class Strategy(Protocol):
 def kmeans_labels(x: np.ndarray, n_clusters: int, seed: int) -> np.ndarray:
     """KMeans cluster ids for the rows of x (at most as many clusters as distinct rows)."""
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
     k = max(1, min(n_clusters, len(np.unique(x, axis=0))))
-    return KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(x).astype(np.int64)
+    # A few thousand points: BLAS/OpenMP threads only spin against each other (20x slower on 2 cores).
+    with threadpool_limits(limits=1):
+        return KMeans(n_clusters=k, n_init=10, random_state=seed).fit_predict(x).astype(np.int64)
 
 
 def balanced_sample(groups: np.ndarray, buffer_size: int, seed: int) -> np.ndarray:
