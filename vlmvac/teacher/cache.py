@@ -6,13 +6,12 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from vlmvac.pool.images import atomic_write_bytes, image_sha
 from vlmvac.teacher.base import Teacher, TeacherReply
 from vlmvac.teacher.prompt import PROMPT_VERSION
 from vlmvac.types import Frame
@@ -20,17 +19,9 @@ from vlmvac.types import Frame
 log = logging.getLogger(__name__)
 
 
-def image_sha256(image: np.ndarray) -> str:
-    """sha256 of an image's shape, dtype and pixels."""
-    arr = np.ascontiguousarray(image)
-    h = hashlib.sha256(f"{arr.shape}|{arr.dtype.str}|".encode())
-    h.update(memoryview(arr).cast("B"))
-    return h.hexdigest()
-
-
 def cache_key(image: np.ndarray, prompt_version: str, model: str) -> str:
     """The cache key of one question: a hex digest of (image sha256, prompt version, model)."""
-    text = json.dumps([image_sha256(image), prompt_version, model])
+    text = json.dumps([image_sha(image), prompt_version, model])
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -64,17 +55,8 @@ class ReplyCache:
 
     def put(self, key: str, reply: TeacherReply) -> None:
         """Store `reply` (temp file + os.replace, so readers never see half a file)."""
-        p = self.path(key)
-        p.parent.mkdir(parents=True, exist_ok=True)
         data = json.dumps(dataclasses.asdict(replace(reply, cached=False)), ensure_ascii=False)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=p.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(data)
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(self.path(key), data.encode("utf-8"))
 
     def __len__(self) -> int:
         return sum(1 for _ in self.root.glob("*/*.json"))
