@@ -1,0 +1,280 @@
+"""The built-in student: a compact CPU detector with calibrated confidences, fine-tuned warm."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vlmvac.metrics import match_boxes
+from vlmvac.student.calibration import Platt, fit_platt
+from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
+from vlmvac.student.model import StudentNet, decode
+from vlmvac.student.train import (
+    TrainStats,
+    autocast,
+    bf16_supported,
+    label_targets,
+    num_threads,
+    resize_images,
+    to_tensor,
+    train_loop,
+)
+from vlmvac.types import AVOID, SUCK, Detections, Label
+
+FORMAT_VERSION = 1
+MIN_HOLDOUT_FRAMES = 40  # below this, calibration is fitted on the training frames themselves
+HOLDOUT_PRIOR = 10.0  # weight of the in-sample calibration as the prior of the held-out fit
+
+
+def default_input_size(image_size: int) -> int:
+    """The network's input side for frames of image_size: 3/4 of it, a multiple of 16, >= 64.
+
+    At 128 px frames, 96 px input trained 1.5x faster and reached a higher F1 at the gate within
+    the same CPU time than 128 px input (bench/README.md).
+    """
+    return max(64, math.ceil(image_size * 0.75 / 16) * 16)
+
+
+class BuiltinStudent:
+    """Centre-heatmap detector for avoid items plus a frame-level suck head, Platt-calibrated."""
+
+    def __init__(
+        self,
+        image_size: int = 128,
+        seed: int = 0,
+        threads: int | None = None,
+        *,
+        top_k: int = 20,
+        min_score: float = 0.02,
+        calib_fraction: float = 0.15,
+        lr: float = 2e-3,
+        batch_size: int = 16,
+        arch: dict | None = None,
+        pos_radius: float = POS_RADIUS,
+        input_size: int | None = None,
+        train_threads: int | None = None,
+        channel_shuffle: float = 0.0,
+    ):
+        self.image_size = int(image_size)
+        self.input_size = int(input_size or default_input_size(self.image_size))
+        if self.input_size % 16:
+            raise ValueError(f"input_size must be a multiple of 16, got {self.input_size}")
+        self.threads = threads
+        self.top_k = top_k
+        self.min_score = min_score
+        self.calib_fraction = calib_fraction
+        self.lr = lr
+        self.batch_size = batch_size
+        self.arch = dict(arch or {})
+        self.pos_radius = pos_radius
+        self.bf16 = bf16_supported()
+        self.train_threads = train_threads
+        self.channel_shuffle = channel_shuffle
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.net = StudentNet(**self.arch)
+        self.net = self.net.to(memory_format=torch.channels_last).eval()
+        self.cal_avoid = Platt()
+        self.cal_suck = Platt()
+
+    @property
+    def n_params(self) -> int:
+        """Number of trainable parameters."""
+        return sum(p.numel() for p in self.net.parameters())
+
+    def _raw(
+        self, images: Sequence[np.ndarray] | np.ndarray, batch_size: int = 64
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Uncalibrated: avoid score logits (N,K), boxes in image pixels (N,K,4), suck logits, (h, w)."""
+        arr, scales = resize_images(images, self.input_size)
+        logits, boxes, suck = [], [], []
+        self.net.eval()
+        with num_threads(self.threads), torch.inference_mode():
+            for i in range(0, len(arr), batch_size):
+                x = to_tensor(arr[i : i + batch_size])
+                with autocast(self.bf16):
+                    hm, ltrb, s = self.net(x)
+                lg, bx = decode(hm, ltrb, self.top_k)
+                logits.append(lg.numpy())
+                boxes.append(bx.numpy())
+                suck.append(s.numpy())
+        sizes = np.array([np.asarray(im).shape[:2] for im in images], np.float32).reshape(-1, 2)
+        if not logits:
+            k = self.top_k
+            return np.zeros((0, k)), np.zeros((0, k, 4)), np.zeros(0), sizes
+        boxes = np.concatenate(boxes) * np.tile(scales, 2)[:, None, :]
+        boxes[..., 0::2] = np.clip(boxes[..., 0::2], 0, sizes[:, None, 1:2])
+        boxes[..., 1::2] = np.clip(boxes[..., 1::2], 0, sizes[:, None, 0:1])
+        return np.concatenate(logits), boxes.astype(np.float32), np.concatenate(suck), sizes
+
+    def predict(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
+    ) -> list[Detections]:
+        """Per image: avoid boxes and the full-frame suck box, with calibrated confidences."""
+        logits, boxes, suck, sizes = self._raw(images, batch_size)
+        p_avoid = self.cal_avoid(logits)
+        p_suck = self.cal_suck(suck)
+        out = []
+        for i in range(len(logits)):
+            keep = p_avoid[i] >= self.min_score
+            h, w = sizes[i]
+            b = [boxes[i][keep]]
+            s = [p_avoid[i][keep]]
+            c = [np.full(int(keep.sum()), AVOID, np.int64)]
+            if p_suck[i] >= self.min_score:
+                b.append(np.array([[0.0, 0.0, w, h]], np.float32))
+                s.append(p_suck[i : i + 1])
+                c.append(np.array([SUCK], np.int64))
+            order = np.argsort(-np.concatenate(s), kind="stable")
+            out.append(
+                Detections(
+                    np.concatenate(b).astype(np.float32)[order],
+                    np.concatenate(s).astype(np.float32)[order],
+                    np.concatenate(c)[order],
+                )
+            )
+        return out
+
+    def loss(self, images: Sequence[np.ndarray] | np.ndarray, labels: Sequence[Label]) -> float:
+        """The training loss on these frames without augmentation, in eval mode."""
+        arr, scales = resize_images(images, self.input_size)
+        boxes, suck = label_targets(labels, scales)
+        hm_t, reg_t, reg_w = (
+            torch.from_numpy(a) for a in build_targets(boxes, self.input_size, self.pos_radius)
+        )
+        self.net.eval()
+        with num_threads(self.threads), torch.inference_mode(), autocast(self.bf16):
+            hm, ltrb, s = self.net(to_tensor(arr))
+        total, _ = detection_loss(hm, ltrb, s, hm_t, reg_t, reg_w, torch.from_numpy(suck))
+        return float(total)
+
+    def _train_threads(self) -> int | None:
+        """Threads for training: bf16 on one thread beat two threads by ~1.5x on 2 shared cores."""
+        if self.train_threads:
+            return self.train_threads
+        if self.bf16 and (self.threads or torch.get_num_threads()) <= 2:
+            return 1
+        return self.threads
+
+    def fit(
+        self,
+        images: Sequence[np.ndarray] | np.ndarray,
+        labels: list[Label],
+        epochs: int,
+        max_seconds: float | None = None,
+        seed: int = 0,
+        progress: bool = False,
+    ) -> TrainStats:
+        """Fine-tune from the current weights, then refit the calibration on held-out frames."""
+        if len(images) != len(labels):
+            raise ValueError(f"{len(images)} images for {len(labels)} labels")
+        n = len(images)
+        rng = np.random.default_rng([seed, 7])
+        n_hold = int(round(self.calib_fraction * n)) if n >= MIN_HOLDOUT_FRAMES else 0
+        perm = rng.permutation(n)
+        hold, train = np.sort(perm[:n_hold]), np.sort(perm[n_hold:])
+        arr, scales = resize_images(images, self.input_size)
+        boxes, suck = label_targets(labels, scales)
+        with num_threads(self._train_threads()), torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            stats = train_loop(
+                self.net,
+                arr[train],
+                [boxes[i] for i in train],
+                suck[train],
+                epochs,
+                max_seconds,
+                seed,
+                self.lr,
+                self.batch_size,
+                bf16=self.bf16,
+                progress=progress,
+                pos_radius=self.pos_radius,
+                channel_shuffle=self.channel_shuffle,
+            )
+        train_frames = ([images[i] for i in train], [labels[i] for i in train])
+        if n_hold:
+            # The held-out fit decides; the in-sample fit (5x the frames, nearly as honest after
+            # augmented training) is its prior, which tames the variance of ~45 held-out frames.
+            self.calibrate(*train_frames)
+            self.calibrate(
+                [images[i] for i in hold],
+                [labels[i] for i in hold],
+                prior=HOLDOUT_PRIOR,
+                centre=(self.cal_avoid, self.cal_suck),
+            )
+        else:
+            self.calibrate(*train_frames)
+        return stats
+
+    def calibrate(
+        self,
+        images: Sequence[np.ndarray] | np.ndarray,
+        labels: Sequence[Label],
+        prior: float = 0.1,
+        centre: tuple[Platt, Platt] | None = None,
+    ) -> None:
+        """Fit the avoid-peak and suck Platt maps so a score of p is right about p of the time."""
+        if len(images) == 0:
+            return
+        logits, boxes, suck, _ = self._raw(images)
+        cand, correct = [], []
+        floor = np.log(0.01 / 0.99)  # ignore hopeless peaks: they would swamp the fit
+        for i, lab in enumerate(labels):
+            keep = logits[i] >= floor
+            ok = match_boxes(
+                boxes[i][keep],
+                logits[i][keep],
+                np.full(int(keep.sum()), AVOID),
+                lab.boxes,
+                lab.classes,
+            )
+            cand.append(logits[i][keep])
+            correct.append(ok)
+        c_avoid, c_suck = centre or (None, None)
+        self.cal_avoid = fit_platt(
+            np.concatenate(cand), np.concatenate(correct), prior=prior, centre=c_avoid
+        )
+        _, is_suck = label_targets(labels, np.ones((len(labels), 2), np.float32))
+        self.cal_suck = fit_platt(suck, is_suck > 0.5, prior=prior, centre=c_suck)
+
+    def save(self, path: str | Path) -> None:
+        """Weights, image size and calibration in one torch.save file (weights_only-loadable)."""
+        torch.save(
+            {
+                "format": FORMAT_VERSION,
+                "image_size": self.image_size,
+                "state_dict": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+                "cal_avoid": self.cal_avoid.to_dict(),
+                "cal_suck": self.cal_suck.to_dict(),
+                "options": {
+                    "top_k": self.top_k,
+                    "min_score": self.min_score,
+                    "calib_fraction": self.calib_fraction,
+                    "lr": self.lr,
+                    "batch_size": self.batch_size,
+                    "arch": self.arch,
+                    "pos_radius": self.pos_radius,
+                    "input_size": self.input_size,
+                    "channel_shuffle": self.channel_shuffle,
+                },
+            },
+            Path(path),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path, threads: int | None = None) -> BuiltinStudent:
+        """A student saved by `save`."""
+        d = torch.load(Path(path), map_location="cpu", weights_only=True)
+        if d.get("format") != FORMAT_VERSION:
+            raise ValueError(f"unsupported student file format {d.get('format')!r}")
+        s = cls(int(d["image_size"]), threads=threads, **d.get("options", {}))
+        s.net.load_state_dict(d["state_dict"])
+        s.net.eval()
+        s.cal_avoid = Platt.from_dict(d["cal_avoid"])
+        s.cal_suck = Platt.from_dict(d["cal_suck"])
+        return s
