@@ -50,13 +50,12 @@ RUN_OPTIONS = {
     "rosbag:PATH[#TOPIC][@K] (a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
 }
 OPTIONAL_TYPES = {"max_queries_per_day": int}  # options whose default is None; others are str
-DEMO = {"frames_per_day": 270, "epochs": 12, "max_train_seconds": 14.0}
 
 
-def _add_run_options(p: argparse.ArgumentParser, defaults: dict | None = None) -> None:
+def _add_run_options(p: argparse.ArgumentParser) -> None:
     base = RunConfig()
     for name, help_ in RUN_OPTIONS.items():
-        default = (defaults or {}).get(name, getattr(base, name))
+        default = getattr(base, name)
         kind = OPTIONAL_TYPES.get(name, str) if default is None else type(default)
         p.add_argument(
             f"--{name.replace('_', '-')}",
@@ -351,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser(
         "demo", help="run the paper's 9-day protocol on the embedded defaults and print the table"
     )
-    _add_run_options(d, DEMO)
+    _add_run_options(d)
     d.add_argument("--force", action="store_true", help="redo days that already finished")
     _add_workers(d)
     d.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
@@ -377,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--force", action="store_true", help="redo days that already finished")
     _add_workers(b)
     b.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
-    _add_run_options(b, DEMO)
+    _add_run_options(b)
     b.set_defaults(func=cmd_backfill)
 
     o = sub.add_parser("day", help="run one operating day of one run as a Prefect flow")
@@ -386,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     o.add_argument("--method", choices=METHODS, default="replay", help="strategy (default: replay)")
     o.add_argument("--seed", type=int, default=0, help="world and model seed (default: 0)")
-    _add_run_options(o, DEMO)
+    _add_run_options(o)
     o.set_defaults(func=cmd_day)
 
     c = sub.add_parser(
@@ -496,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not start a Prefect server when PREFECT_API_URL is unset",
     )
-    _add_run_options(s, DEMO)
+    _add_run_options(s)
     s.set_defaults(func=cmd_serve)
     return p
 

@@ -118,8 +118,11 @@ def backfill(
     ]
     if workers <= 1:
         return [row for cfg in runs for row in _run_days(cfg, days, force)]
+    # Cumulative trains on everything each night, so it is the longest run: start it first.
+    order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
     with ThreadPoolExecutor(workers) as pool:
-        return [row for rows in pool.map(lambda c: _run_days(c, days, force), runs) for row in rows]
+        futures = {i: pool.submit(_run_days, runs[i], days, force) for i in order}
+        return [row for i in range(len(runs)) for row in futures[i].result()]
 
 
 @flow(name="nightly")

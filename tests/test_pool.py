@@ -97,8 +97,20 @@ def sample_rows(table: str, n: int, day: int = 1, run: str = RUN) -> list[dict]:
                 "stage_seconds": json.dumps({"train": 30.0}),
                 "created_at": NOW,
             }
-        else:
+        elif table == "holdout_metrics":
+            row = {**keys(day, run), "room": "gray carpet", "frames": 60, "f1": i / 4}
+        elif table == "cluster_eval":
+            row = {
+                **keys(day, run),
+                "feature": f"f{i}",
+                "frames": 700,
+                "clusters": 20,
+                "purity": 0.9,
+            }
+        elif table == "runs":
             row = {**keys(0, run), "config_json": "{}", "created_at": NOW}
+        else:
+            raise KeyError(f"no sample rows for table {table!r}")
         out.append(row)
     return out
 

@@ -47,9 +47,10 @@ class RunConfig:
     # student
     student: str = "builtin"  # or "yolov8n" (pip install -e .[yolo])
     student_weights: str | None = None  # YOLOv8n .pt to start from; none: yolov8n.yaml, random init
-    epochs: int = 15
+    # A CPU budget per night (the paper: 100 epochs on a GPU); whichever limit comes first.
+    epochs: int = 8
     holdout_frames: int = 60  # per room seen so far, scored after each night (forgetting); 0: off
-    max_train_seconds: float = 40.0
+    max_train_seconds: float = 25.0
     threads: int = 0  # 0: torch's choice capped at 2
     storage: Path = field(default_factory=default_storage)
     run_id: str = ""
