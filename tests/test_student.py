@@ -8,6 +8,7 @@ import torch
 
 from vlmvac.metrics import evaluate
 from vlmvac.student import BuiltinStudent, TrainStats
+from vlmvac.student.builtin import FORMAT_VERSION
 from vlmvac.student.calibration import Platt, fit_platt
 from vlmvac.student.loss import build_targets
 from vlmvac.student.model import STRIDE, decode
@@ -146,7 +147,8 @@ def test_save_load_round_trip(tmp_path):
     path = tmp_path / "student.pt"
     s.save(path)
     t = BuiltinStudent.load(path)
-    assert torch.load(path, weights_only=True)["format"] == 1
+    assert torch.load(path, weights_only=True)["format"] == FORMAT_VERSION
+    assert t.familiarity is not None and t.familiarity.tau == s.familiarity.tau
     assert (t.image_size, t.input_size, t.cal_avoid, t.cal_suck) == (
         s.image_size,
         s.input_size,

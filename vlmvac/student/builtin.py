@@ -11,6 +11,7 @@ import torch
 
 from vlmvac.metrics import match_boxes
 from vlmvac.student.calibration import Platt, fit_platt
+from vlmvac.student.familiarity import Familiarity, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
 from vlmvac.student.model import StudentNet, decode
 from vlmvac.student.train import (
@@ -25,7 +26,8 @@ from vlmvac.student.train import (
 )
 from vlmvac.types import AVOID, SUCK, Detections, Label
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
 MIN_HOLDOUT_FRAMES = 40  # below this, calibration is fitted on the training frames themselves
 HOLDOUT_PRIOR = 10.0  # weight of the in-sample calibration as the prior of the held-out fit
 
@@ -58,6 +60,7 @@ class BuiltinStudent:
         input_size: int | None = None,
         train_threads: int | None = None,
         channel_shuffle: float = 0.0,
+        use_familiarity: bool = True,
     ):
         self.image_size = int(image_size)
         self.input_size = int(input_size or default_input_size(self.image_size))
@@ -80,6 +83,9 @@ class BuiltinStudent:
         self.net = self.net.to(memory_format=torch.channels_last).eval()
         self.cal_avoid = Platt()
         self.cal_suck = Platt()
+        self.use_familiarity = use_familiarity
+        self.familiarity: Familiarity | None = None
+        self._last_features = np.zeros((0, 0), np.float32)
 
     @property
     def n_params(self) -> int:
@@ -91,17 +97,31 @@ class BuiltinStudent:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Uncalibrated: avoid score logits (N,K), boxes in image pixels (N,K,4), suck logits, (h, w)."""
         arr, scales = resize_images(images, self.input_size)
-        logits, boxes, suck = [], [], []
+        logits, boxes, suck, feats = [], [], [], []
+        pooled: list[torch.Tensor] = []
+        hooks = [
+            getattr(self.net, name).register_forward_hook(
+                lambda _m, _i, out: pooled.append(out.float().mean((2, 3)))
+            )
+            for name in FEATURE_LAYERS
+        ]
         self.net.eval()
-        with num_threads(self.threads), torch.inference_mode():
-            for i in range(0, len(arr), batch_size):
-                x = to_tensor(arr[i : i + batch_size])
-                with autocast(self.bf16):
-                    hm, ltrb, s = self.net(x)
-                lg, bx = decode(hm, ltrb, self.top_k)
-                logits.append(lg.numpy())
-                boxes.append(bx.numpy())
-                suck.append(s.numpy())
+        try:
+            with num_threads(self.threads), torch.inference_mode():
+                for i in range(0, len(arr), batch_size):
+                    x = to_tensor(arr[i : i + batch_size])
+                    pooled.clear()
+                    with autocast(self.bf16):
+                        hm, ltrb, s = self.net(x)
+                    lg, bx = decode(hm, ltrb, self.top_k)
+                    logits.append(lg.numpy())
+                    boxes.append(bx.numpy())
+                    suck.append(s.numpy())
+                    feats.append(torch.cat(pooled, 1).numpy())
+        finally:
+            for h in hooks:
+                h.remove()
+        self._last_features = np.concatenate(feats) if feats else np.zeros((0, 0), np.float32)
         sizes = np.array([np.asarray(im).shape[:2] for im in images], np.float32).reshape(-1, 2)
         if not logits:
             k = self.top_k
@@ -118,6 +138,9 @@ class BuiltinStudent:
         logits, boxes, suck, sizes = self._raw(images, batch_size)
         p_avoid = self.cal_avoid(logits)
         p_suck = self.cal_suck(suck)
+        if self.familiarity is not None and len(logits):
+            fam = self.familiarity.factor(self._last_features)
+            p_avoid, p_suck = p_avoid * fam[:, None], p_suck * fam
         out = []
         for i in range(len(logits)):
             keep = p_avoid[i] >= self.min_score
@@ -197,6 +220,14 @@ class BuiltinStudent:
                 channel_shuffle=self.channel_shuffle,
             )
         train_frames = ([images[i] for i in train], [labels[i] for i in train])
+        if self.use_familiarity:
+            self._raw(train_frames[0])
+            train_feats = self._last_features
+            held = None
+            if n_hold:
+                self._raw([images[i] for i in hold])
+                held = self._last_features
+            self.familiarity = fit_familiarity(train_feats, held, seed)
         if n_hold:
             # The held-out fit decides; the in-sample fit (5x the frames, nearly as honest after
             # augmented training) is its prior, which tames the variance of ~45 held-out frames.
@@ -251,6 +282,11 @@ class BuiltinStudent:
                 "state_dict": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
                 "cal_avoid": self.cal_avoid.to_dict(),
                 "cal_suck": self.cal_suck.to_dict(),
+                "familiarity": (
+                    {k: torch.as_tensor(v) for k, v in self.familiarity.to_dict().items()}
+                    if self.familiarity is not None
+                    else None
+                ),
                 "options": {
                     "top_k": self.top_k,
                     "min_score": self.min_score,
@@ -261,6 +297,7 @@ class BuiltinStudent:
                     "pos_radius": self.pos_radius,
                     "input_size": self.input_size,
                     "channel_shuffle": self.channel_shuffle,
+                    "use_familiarity": self.use_familiarity,
                 },
             },
             Path(path),
@@ -277,4 +314,9 @@ class BuiltinStudent:
         s.net.eval()
         s.cal_avoid = Platt.from_dict(d["cal_avoid"])
         s.cal_suck = Platt.from_dict(d["cal_suck"])
+        fam = d.get("familiarity")
+        if fam is not None:
+            s.familiarity = Familiarity.from_dict(
+                {k: v.numpy() if hasattr(v, "numpy") else v for k, v in fam.items()}
+            )
         return s
