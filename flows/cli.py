@@ -35,7 +35,9 @@ RUN_OPTIONS = {
     "grounder": "grounding backend: simulated, owlvit or owlv2 (local weights only)",
     "grounder_model": "local folder (or HF cache id) of the OWL-ViT/OWLv2 weights",
     "max_queries_per_day": "teacher budget per day; uncertain frames beyond it are recorded as deferred",
-    "embedder": "answer embeddings: minilm (all-MiniLM-L6-v2, bundled) or tfidf (model-free)",
+    "embedder": "answer embeddings: minilm (all-MiniLM-L6-v2, bundled), tfidf (model-free) or "
+    "openai (OpenAI embeddings via --teacher-base-url's endpoint, cached)",
+    "embedder_model": "model for --embedder openai (text-embedding-3-small, text-embedding-ada-002)",
     "buffer_size": "replay buffer size (frames trained each night)",
     "image_features": "image features that vision-replay clusters: colour, student",
     "n_clusters": "k-means clusters for language replay",

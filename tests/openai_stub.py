@@ -137,6 +137,9 @@ class OpenAIStub:
             self.in_flight += 1
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
         try:
+            if h.path.rstrip("/") == "/v1/embeddings":
+                self._send(h, 200, _embeddings(body))
+                return
             if h.path.rstrip("/") != "/v1/chat/completions":
                 self._send(h, 404, {"error": {"message": f"no route {h.path}"}})
                 return
@@ -189,4 +192,26 @@ def _completion(reply: Reply, body: dict, index: int) -> dict:
             "completion_tokens": reply.completion_tokens,
             "total_tokens": reply.prompt_tokens + reply.completion_tokens,
         },
+    }
+
+
+def stub_vector(text: str, dim: int = 8) -> list[float]:
+    """The stub's deterministic embedding of a text (a hash, not a meaning)."""
+    import hashlib
+
+    digest = hashlib.sha256(text.encode()).digest()
+    return [b / 255.0 for b in digest[:dim]]
+
+
+def _embeddings(body: dict) -> dict:
+    texts = body.get("input") or []
+    texts = [texts] if isinstance(texts, str) else texts
+    return {
+        "object": "list",
+        "model": body.get("model", ""),
+        "data": [
+            {"object": "embedding", "index": i, "embedding": stub_vector(t)}
+            for i, t in enumerate(texts)
+        ],
+        "usage": {"prompt_tokens": 3 * len(texts), "total_tokens": 3 * len(texts)},
     }

@@ -41,6 +41,7 @@ class RunConfig:
     grounder_model: str | None = None
     # replay
     embedder: str = "minilm"
+    embedder_model: str = "text-embedding-3-small"  # for embedder "openai"
     image_features: str = "colour"  # what vision-replay clusters
     buffer_size: int = 300
     n_clusters: int = 20

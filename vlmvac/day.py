@@ -328,9 +328,23 @@ def _label_from_row(row: dict) -> Label:
     )
 
 
+def embedder_for(cfg: RunConfig):
+    """The run's answer embedder; OpenAI embeddings are cached under the storage root."""
+    from vlmvac.embed import make_embedder
+
+    if cfg.embedder == "openai":
+        return make_embedder(
+            "openai",
+            model=cfg.embedder_model,
+            base_url=cfg.teacher_base_url,
+            cache_dir=str(cfg.storage / "embed_cache"),
+        )
+    return make_embedder(cfg.embedder)
+
+
 def embed_day(cfg: RunConfig, day: int) -> int:
     """Embed the day's teacher answers (item, action, count, floor) into the pool."""
-    from vlmvac.embed import answer_text, make_embedder
+    from vlmvac.embed import answer_text
 
     pool = open_pool(cfg)
     table = pool.read("experiences", "run_id = ? AND day = ?", [cfg.run_id, day])
@@ -339,7 +353,7 @@ def embed_day(cfg: RunConfig, day: int) -> int:
     if ok:
         texts = [answer_text(r["item"], r["action"], r["count"], r["floor"]) for r in ok]
         unique = list(dict.fromkeys(texts))  # answers repeat a lot: embed each wording once
-        vecs = dict(zip(unique, make_embedder(cfg.embedder).embed(unique)))
+        vecs = dict(zip(unique, embedder_for(cfg).embed(unique)))
         for r, t in zip(ok, texts):
             r["embedding"] = vecs[t].tolist()
         pool.write_day("experiences", cfg.run_id, day, rows)

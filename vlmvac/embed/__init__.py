@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 from pathlib import Path
@@ -83,12 +84,78 @@ class TfidfEmbedder:
         return _normalise(np.log1p(x))
 
 
+class OpenAIEmbedder:
+    """OpenAI embeddings (text-embedding-3-small, -ada-002, or any compatible endpoint), cached on disk.
+
+    Each distinct text is asked once per model: vectors are stored by sha256(model, text) under
+    `cache_dir`, so re-runs and backfills never pay twice. The SDK retries 429/5xx with backoff.
+    """
+
+    name = "openai"
+
+    def __init__(
+        self,
+        model: str = "text-embedding-3-small",
+        base_url: str | None = None,
+        api_key: str | None = None,
+        cache_dir: str | Path | None = None,
+        batch_size: int = 256,
+        max_retries: int = 4,
+    ):
+        import openai
+
+        key = api_key or os.environ.get("OPENAI_API_KEY") or ("EMPTY" if base_url else "")
+        if not key:
+            raise RuntimeError("OpenAI embeddings need OPENAI_API_KEY (or --embedder minilm|tfidf)")
+        self.model = model
+        self.client = openai.OpenAI(api_key=key, base_url=base_url, max_retries=max_retries)
+        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self.batch_size = batch_size
+        self.dim = 0
+        self.requests = 0
+
+    def __repr__(self) -> str:
+        return f"OpenAIEmbedder(model={self.model!r}, cache_dir={str(self.cache_dir)!r})"
+
+    def _path(self, text: str) -> Path | None:
+        if self.cache_dir is None:
+            return None
+        import hashlib
+
+        key = hashlib.sha256(json.dumps([self.model, text]).encode()).hexdigest()
+        return self.cache_dir / key[:2] / f"{key}.json"
+
+    def embed(self, texts: list[str]) -> np.ndarray:
+        from vlmvac.pool.images import atomic_write_bytes
+
+        found: dict[str, list[float]] = {}
+        for t in dict.fromkeys(texts):
+            p = self._path(t)
+            if p is not None and p.exists():
+                found[t] = json.loads(p.read_text())
+        todo = [t for t in dict.fromkeys(texts) if t not in found]
+        for i in range(0, len(todo), self.batch_size):
+            batch = todo[i : i + self.batch_size]
+            resp = self.client.embeddings.create(model=self.model, input=batch)
+            self.requests += 1
+            for t, item in zip(batch, sorted(resp.data, key=lambda d: d.index)):
+                found[t] = list(item.embedding)
+                p = self._path(t)
+                if p is not None:
+                    atomic_write_bytes(p, json.dumps(found[t]).encode())
+        if not texts:
+            return np.zeros((0, self.dim), np.float32)
+        out = _normalise(np.asarray([found[t] for t in texts], np.float32))
+        self.dim = out.shape[1]
+        return out
+
+
 _CACHE: dict[tuple, Embedder] = {}
 _LOCK = threading.Lock()
 
 
 def make_embedder(name: str = "minilm", **kw) -> Embedder:
-    """An embedder by name (`minilm`, `tfidf`); loaded once per process."""
+    """An embedder by name (`minilm`, `tfidf`, `openai`); loaded once per process."""
     key = (name, tuple(sorted(kw.items())))
     with _LOCK:
         if key in _CACHE:
@@ -97,6 +164,8 @@ def make_embedder(name: str = "minilm", **kw) -> Embedder:
             _CACHE[key] = MiniLMEmbedder(**kw)
         elif name == "tfidf":
             _CACHE[key] = TfidfEmbedder(**kw)
+        elif name == "openai":
+            _CACHE[key] = OpenAIEmbedder(**kw)
         else:
-            raise ValueError(f"unknown embedder {name!r}; choose minilm or tfidf")
+            raise ValueError(f"unknown embedder {name!r}; choose minilm, tfidf or openai")
         return _CACHE[key]
