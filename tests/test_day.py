@@ -46,6 +46,11 @@ def test_two_days_fill_every_table(tmp_path):
     assert rows[1]["train_samples"] == len(buf) and rows[1]["train_sample_steps"] > 0
     assert rows[1]["energy_source"] in ("nvml", "rapl", "estimate") and rows[1]["energy_j"] > 0
     assert 0.0 <= rows[1]["f1"] <= 1.0 and rows[1]["f1_teacher"] is not None
+    # the free simulated teacher audits every confident frame, to score the student against it
+    assert rows[1]["audits"] == 14 - rows[1]["queries"]
+    audits = pool.read("experiences", "run_id = ? AND audit", [cfg.run_id]).column("frame_id")
+    assert len(audits) == rows[1]["audits"]
+    assert not set(audits.to_pylist()) & {b["frame_id"] for b in buf}  # audits never train
     assert steps.checkpoint_path(cfg, 2).exists() and steps.next_day(cfg) == 3
     emb = (
         pool.read("experiences", "run_id = ? AND status = 'ok'", [cfg.run_id])

@@ -143,3 +143,17 @@ def test_box_correctness_pairs_scores_with_matches():
     assert c.tolist() == [True, False, True]
     s2, _ = box_correctness(preds, labels, min_score=0.5)
     assert len(s2) == 2
+
+
+def test_weights_scale_a_sampled_frame_like_the_frames_it_stands_for():
+    from vlmvac.metrics import evaluate
+    from vlmvac.types import AVOID, Detections, Label
+
+    box = np.array([[10, 10, 20, 20]], np.float32)
+    hit = Detections(box, np.array([0.95], np.float32), np.array([AVOID]))
+    miss = Detections.empty()
+    lab = Label("ring", "avoid", 1, "gray carpet", box, np.array([AVOID]))
+    plain = evaluate([hit, miss], [lab, lab])
+    weighted = evaluate([hit, miss], [lab, lab], weights=[3.0, 1.0])
+    assert (plain.tp, plain.fn, plain.recall) == (1, 1, 0.5)
+    assert (weighted.tp, weighted.fn, weighted.recall) == (3.0, 1.0, 0.75)

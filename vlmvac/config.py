@@ -37,6 +37,9 @@ class RunConfig:
     teacher_error_rate: float = 0.03
     teacher_concurrency: int = 4
     max_queries_per_day: int | None = None
+    # Confident frames also asked, only to score the student against the teacher (never trained
+    # on); None: all of them with the free simulated teacher, 5% with a real one.
+    audit_fraction: float | None = None
     grounder: str = "simulated"
     grounder_model: str | None = None
     # replay
@@ -62,6 +65,13 @@ class RunConfig:
         self.storage = Path(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
+
+    @property
+    def audit(self) -> float:
+        """The audit fraction in force (see `audit_fraction`)."""
+        if self.audit_fraction is not None:
+            return self.audit_fraction
+        return 1.0 if self.teacher == "simulated" else 0.05
 
     def to_dict(self) -> dict:
         """A JSON-friendly dict (paths as strings)."""

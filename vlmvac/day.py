@@ -38,6 +38,7 @@ class Gated:
     detections: list[Detections]
     scores: np.ndarray
     queried: np.ndarray  # bool mask over the day's frames
+    audited: np.ndarray  # confident frames also asked, only to score the student vs the teacher
 
 
 @dataclass
@@ -156,7 +157,9 @@ def gate(cfg: RunConfig, day: int, frames: list[Frame]) -> Gated:
     student = load_student(cfg, day - 1)
     dets = student.predict([f.image for f in frames]) if frames else []
     scores = np.array([d.max_score for d in dets], np.float64)
-    return Gated(dets, scores, scores < cfg.gate_threshold)
+    queried = scores < cfg.gate_threshold
+    draw = np.random.default_rng([cfg.seed, day, 99]).random(len(frames))
+    return Gated(dets, scores, queried, ~queried & (draw < cfg.audit))
 
 
 def make_teacher_for(cfg: RunConfig, api_key: str | None = None):
@@ -193,14 +196,13 @@ def query_teacher(
     from vlmvac.teacher import query_frames
 
     asked = [f for f, q in zip(frames, gated.queried) if q]
-    if not asked:
+    audits = [f for f, a in zip(frames, gated.audited) if a]
+    if not asked and not audits:
         return []
-    return query_frames(
-        asked,
-        make_teacher_for(cfg, api_key),
-        make_grounder_for(cfg),
-        max_queries=cfg.max_queries_per_day,
-        concurrency=cfg.teacher_concurrency,
+    teacher, grounder = make_teacher_for(cfg, api_key), make_grounder_for(cfg)
+    kw = {"concurrency": cfg.teacher_concurrency}
+    return query_frames(asked, teacher, grounder, max_queries=cfg.max_queries_per_day, **kw) + (
+        query_frames(audits, teacher, grounder, **kw) if audits else []
     )
 
 
@@ -248,11 +250,16 @@ def append_to_pool(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, result
             }
         )
     sha_of = {f.frame_id: s for f, s in zip(ing.frames, ing.shas)}
-    exp_rows = [_experience_row(keys, r, sha_of[r.frame_id]) for r in results]
+    audit_ids = {f.frame_id for f, a in zip(ing.frames, gated.audited) if a}
+    exp_rows = [
+        {**_experience_row(keys, r, sha_of[r.frame_id]), "audit": r.frame_id in audit_ids}
+        for r in results
+    ]
     pool.write_day("frames", cfg.run_id, day, frame_rows)
     pool.write_day("experiences", cfg.run_id, day, exp_rows)
-    statuses = [r.status for r in results]
+    statuses = [r.status for r in results if r.frame_id not in audit_ids]
     return {
+        "audits": len(audit_ids),
         "frames": len(ing.frames),
         "skipped": len(ing.skipped),
         "queries": sum(s not in ("deferred",) for s in statuses),
@@ -307,10 +314,14 @@ def evaluate(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, results: lis
         out.update(f1=m.f1, precision=m.precision, recall=m.recall)
     ok = [r for r in results if r.status == "ok" and r.label is not None and r.frame_id in index]
     if ok:
+        # Queried frames are all labelled; confident ones only as an audit sample, so they count
+        # 1/fraction each: the estimate is for the whole day, not for the uncertain frames alone.
+        audited = {f.frame_id for f, a in zip(ing.frames, gated.audited) if a}
         m = prf1(
             [gated.detections[index[r.frame_id]] for r in ok],
             [r.label for r in ok],
             conf=cfg.gate_threshold,
+            weights=[1.0 / cfg.audit if r.frame_id in audited else 1.0 for r in ok],
         )
         out.update(f1_teacher=m.f1, precision_teacher=m.precision, recall_teacher=m.recall)
     return out
@@ -382,7 +393,9 @@ def build_buffer(cfg: RunConfig, day: int) -> Buffer:
     embed_day(cfg, day)  # every run embeds its answers: the pool stays queryable by meaning
     pool = open_pool(cfg)
     rows = pool.read(
-        "experiences", "run_id = ? AND day <= ? AND status = 'ok'", [cfg.run_id, day]
+        "experiences",
+        "run_id = ? AND day <= ? AND status = 'ok' AND NOT coalesce(audit, false)",
+        [cfg.run_id, day],
     ).to_pylist()
     cands = Candidates(
         [r["frame_id"] for r in rows],
@@ -503,6 +516,7 @@ def record_metrics(
         "skipped": counts["skipped"],
         "queries": counts["queries"],
         "deferred": counts["deferred"],
+        "audits": counts["audits"],
         "parse_errors": counts["parse_errors"],
         "train_samples": trained.samples,
         "train_steps": trained.steps,

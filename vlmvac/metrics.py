@@ -94,15 +94,24 @@ class PRF1:
 
 
 def evaluate(
-    dets_list: Sequence[Detections], labels: Sequence[Label], conf: float = 0.9, iou: float = 0.5
+    dets_list: Sequence[Detections],
+    labels: Sequence[Label],
+    conf: float = 0.9,
+    iou: float = 0.5,
+    weights: Sequence[float] | None = None,
 ) -> PRF1:
-    """P/R/F1 over all frames' boxes at confidence >= conf and IoU >= iou (the paper's F1)."""
+    """P/R/F1 over all frames' boxes at confidence >= conf and IoU >= iou (the paper's F1).
+
+    `weights` (one per frame) make the counts an estimate for a larger population, e.g. 1/fraction
+    for frames that are a random sample of their kind.
+    """
     if len(dets_list) != len(labels):
         raise ValueError(f"{len(dets_list)} detections for {len(labels)} labels")
+    weights = [1] * len(labels) if weights is None else weights
     tp = fp = fn = 0
-    for d, lab in zip(dets_list, labels, strict=True):
+    for d, lab, w in zip(dets_list, labels, weights, strict=True):
         t, f, n = match(d, lab.boxes, lab.classes, conf, iou)
-        tp, fp, fn = tp + t, fp + f, fn + n
+        tp, fp, fn = tp + w * t, fp + w * f, fn + w * n
     return PRF1.from_counts(tp, fp, fn)
 
 

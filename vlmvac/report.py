@@ -264,6 +264,12 @@ def render(storage: Path, plots: bool = True) -> str:
         "Per day (mean over seeds)",
         per_day_table(rows),
     ]
+    if any(r["f1"] is None and r.get("f1_teacher") is not None for r in rows):
+        parts += [
+            "",
+            "note: some runs have no ground truth (real frames): their F1 is only "
+            "measured against the teacher's labels (F1 vs teacher), as in the paper.",
+        ]
     if plots:
         paths = plot(rows, Path(storage) / "report")
         parts += ["", "plots: " + ", ".join(str(p) for p in paths)]

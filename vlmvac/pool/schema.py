@@ -59,6 +59,7 @@ EXPERIENCES = pa.schema(
         _f("prompt_tokens", _I64),
         _f("completion_tokens", _I64),
         _f("cached", _BOOL),
+        _f("audit", _BOOL),  # asked only to score the student (never trained on)
     ]
 )
 
@@ -85,6 +86,7 @@ DAILY_METRICS = pa.schema(
         _f("frames", _I64, False),
         _f("queries", _I64, False),
         _f("deferred", _I64, False),
+        _f("audits", _I64),  # confident frames also asked, to score the student vs the teacher
         _f("parse_errors", _I64, False),
         _f("skipped", _I64),  # unreadable frame files
         _f("train_samples", _I64, False),
