@@ -1,8 +1,8 @@
 """One operating day as plain functions, in the order data flows through them.
 
 ingest -> gate -> query_teacher -> append_to_pool -> evaluate -> build_buffer -> fine_tune
--> evaluate_holdout -> record_metrics. `flows/day.py` wraps each step in a Prefect task; `run_day` chains them
-without Prefect. Every step that writes replaces its (run, day) partition, so re-running a day
+-> evaluate_holdout -> record_metrics. `flows/day.py` wraps each step in a Prefect task;
+`run_day` chains them without Prefect. Every step that writes replaces its (run, day) partition, so re-running a day
 (after a crash, or on purpose) never duplicates rows.
 """
 
