@@ -76,14 +76,12 @@ def operating_day(config: dict, day: int) -> dict:
     return row
 
 
-def _run_days(cfg: RunConfig, days: int, force: bool) -> list[dict]:
+def _run_days(cfg: RunConfig, days: int, force: bool, logger) -> list[dict]:
     """Days 1..days of one run, in order; finished days are skipped unless forced."""
     rows = []
     for day in range(1, days + 1):
         if not force and steps.day_done(cfg, day):
-            get_run_logger().info(
-                "%s day %d already done, skipped (--force redoes it)", cfg.run_id, day
-            )
+            logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
             continue
         rows.append(operating_day(cfg.to_dict(), day))
     return rows
@@ -116,12 +114,13 @@ def backfill(
         for s in seeds
         for m in methods
     ]
+    logger = get_run_logger()  # worker threads have no flow context of their own
     if workers <= 1:
-        return [row for cfg in runs for row in _run_days(cfg, days, force)]
+        return [row for cfg in runs for row in _run_days(cfg, days, force, logger)]
     # Cumulative trains on everything each night, so it is the longest run: start it first.
     order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
     with ThreadPoolExecutor(workers) as pool:
-        futures = {i: pool.submit(_run_days, runs[i], days, force) for i in order}
+        futures = {i: pool.submit(_run_days, runs[i], days, force, logger) for i in order}
         return [row for i in range(len(runs)) for row in futures[i].result()]
 
 

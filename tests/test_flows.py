@@ -43,6 +43,6 @@ def test_backfill_three_days_through_prefect(tmp_path):
         assert step in names, step
 
     # a second backfill finds every day done: nothing reruns, nothing duplicates
-    assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0]) == []
+    assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2) == []
     assert pool.read("daily_metrics").num_rows == 6
     assert pool.read("frames").num_rows == 6 * 14
