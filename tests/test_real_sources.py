@@ -12,6 +12,19 @@ from vlmvac.pool import Pool
 TINY = dict(image_size=96, epochs=1, max_train_seconds=3.0, embedder="tfidf", threads=1)
 
 
+def _openai_cfg(tmp_path, stub, source: str, **kw) -> RunConfig:
+    """A tiny naive run whose teacher is the loopback OpenAI stub."""
+    return RunConfig(
+        storage=tmp_path / "store",
+        method="naive",
+        source=source,
+        teacher="openai",
+        teacher_base_url=stub.base_url,
+        **TINY,
+        **kw,
+    )
+
+
 def _folder(root, days=1, n=4):
     rng = np.random.default_rng(0)
     for d in range(days):
@@ -28,16 +41,13 @@ def test_folder_day_with_openai_teacher_and_owlvit(tmp_path, monkeypatch):
     (tmp_path / "owl").mkdir()
     owl = tiny_owl(tmp_path / "owl", "owlvit")
     with OpenAIStub(default=Reply("Sure: ring, avoid, 2, wooden floor.")) as stub:
-        cfg = RunConfig(
-            storage=tmp_path / "store",
-            method="naive",
-            source=f"folder:{frames}",
-            teacher="openai",
-            teacher_base_url=stub.base_url,
+        cfg = _openai_cfg(
+            tmp_path,
+            stub,
+            f"folder:{frames}",
             teacher_model="gpt-4o",
             grounder="owlvit",
             grounder_model=owl,
-            **TINY,
         )
         row = steps.run_day(cfg, 1)
         assert len(stub.requests) == 4
@@ -67,14 +77,7 @@ def test_video_day_with_openai_teacher(tmp_path, monkeypatch):
         w.write(np.full((64, 80, 3), 20 * i, np.uint8))
     w.release()
     with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as stub:
-        cfg = RunConfig(
-            storage=tmp_path / "store",
-            method="naive",
-            source=f"video:{path}@4",
-            teacher="openai",
-            teacher_base_url=stub.base_url,
-            **TINY,
-        )
+        cfg = _openai_cfg(tmp_path, stub, f"video:{path}@4")
         row = steps.run_day(cfg, 1)
     assert row["frames"] == 3 and row["queries"] == 3 and row["train_samples"] == 3
     labels = Pool(cfg.storage).read("experiences").to_pylist()
@@ -87,15 +90,8 @@ def test_budget_defers_frames_to_the_next_day(tmp_path, monkeypatch):
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
     frames = _folder(tmp_path / "frames", days=2, n=3)
     with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as stub:
-        cfg = RunConfig(
-            storage=tmp_path / "store",
-            method="naive",
-            source=f"folder:{frames}",
-            teacher="openai",
-            teacher_base_url=stub.base_url,
-            max_queries_per_day=2,
-            teacher_concurrency=1,
-            **TINY,
+        cfg = _openai_cfg(
+            tmp_path, stub, f"folder:{frames}", max_queries_per_day=2, teacher_concurrency=1
         )
         day1 = steps.run_day(cfg, 1)
         assert day1["queries"] == 2 and day1["deferred"] == 1 and len(stub.requests) == 2
