@@ -107,8 +107,12 @@ _POSES = tuple((a, 1.0 + 0.12 * np.sin(1.7 * k)) for k, a in enumerate(np.linspa
 
 @lru_cache(maxsize=16)
 def _posed_textures(room: str, image_size: int) -> tuple[np.ndarray, ...]:
-    """The texture rotated/scaled into each pose, cropped to (1.5 s, 1.5 s): views are slices."""
-    tex = floor_texture(room, image_size)
+    """The room's texture in each pose (see `pose_texture`), cached."""
+    return pose_texture(floor_texture(room, image_size), image_size)
+
+
+def pose_texture(tex: np.ndarray, image_size: int) -> tuple[np.ndarray, ...]:
+    """A (2s, 2s) texture rotated/scaled into each pose, cropped to (1.5 s, 1.5 s): views are slices."""
     c, side = float(image_size), int(1.5 * image_size)
     out = []
     for angle, scale in _POSES:
@@ -138,8 +142,15 @@ def _axis(image_size: int) -> np.ndarray:
 
 def floor_view(rng: np.random.Generator, room: str, image_size: int) -> np.ndarray:
     """A float32 camera view of the room's floor: one of 11 small rotations/scales, random offset, flips."""
+    return cut_view(rng, _posed_textures(room, image_size), image_size)
+
+
+def cut_view(
+    rng: np.random.Generator, posed: tuple[np.ndarray, ...], image_size: int
+) -> np.ndarray:
+    """A float32 view cut from posed textures: a random pose, offset and flips."""
     s = image_size
-    posed = _posed_textures(room, s)[int(rng.integers(len(_POSES)))]
+    posed = posed[int(rng.integers(len(posed)))]
     ox, oy = rng.integers(0, posed.shape[0] - s + 1, 2)
     view = posed[oy : oy + s, ox : ox + s]
     if rng.random() < 0.5:

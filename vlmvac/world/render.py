@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
+
 import cv2
 import numpy as np
 
@@ -53,26 +55,40 @@ def _place(rng: np.random.Generator, sp: Sprite, s: int, boxes: list[np.ndarray]
     return None
 
 
+def _draw_one(
+    rng: np.random.Generator,
+    category: str,
+    s: int,
+    boxes: list[np.ndarray],
+    drawers: Mapping[str, Callable[[np.random.Generator, int], Sprite]] = DRAWERS,
+    full_frame: frozenset[str] = FULL_FRAME,
+) -> tuple[Sprite, np.ndarray] | None:
+    """Draw one instance (up to 3 tries) placed away from `boxes`: (sprite, box), or None."""
+    for _try in range(3):
+        sp = drawers[category](rng, s)
+        if category in full_frame:
+            bx = _box_of(sp.alpha)
+            box = None if bx is None else np.array(bx, np.float32)
+            ok = box is not None and min(box[2] - box[0], box[3] - box[1]) >= 2
+            box = box if ok and _fits(box, boxes) else None
+        else:
+            sp = rotate(sp, rng.uniform(0, 360))
+            box = _place(rng, sp, s, boxes)
+        if box is not None:
+            return sp, box
+    return None
+
+
 def _instances(rng: np.random.Generator, category: str, s: int) -> tuple[list[Sprite], list]:
     """Draw and place 1-3 non-overlapping instances of an avoid category; their boxes."""
     want = int(rng.integers(1, 4))
     sprites: list[Sprite] = []
     boxes: list[np.ndarray] = []
     for _ in range(want):
-        for _try in range(3):
-            sp = DRAWERS[category](rng, s)
-            if category in FULL_FRAME:
-                bx = _box_of(sp.alpha)
-                box = None if bx is None else np.array(bx, np.float32)
-                ok = box is not None and min(box[2] - box[0], box[3] - box[1]) >= 2
-                box = box if ok and _fits(box, boxes) else None
-            else:
-                sp = rotate(sp, rng.uniform(0, 360))
-                box = _place(rng, sp, s, boxes)
-            if box is not None:
-                sprites.append(sp)
-                boxes.append(box)
-                break
+        got = _draw_one(rng, category, s, boxes)
+        if got is not None:
+            sprites.append(got[0])
+            boxes.append(got[1])
     return sprites, boxes
 
 

@@ -1,0 +1,207 @@
+"""Procedural floors of the pretraining world, none of them one of the three evaluation rooms."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from vlmvac.world.floors import _TEXTURE_SEED, _smooth_noise, cut_view, pose_texture
+
+PRETRAIN_FLOORS = (
+    "ceramic tiles",
+    "checkered rug",
+    "striped rug",
+    "marble",
+    "terracotta",
+    "dark slate",
+    "green shag rug",
+)
+
+# Texture streams 100+ never meet the evaluation rooms' (0-2) or the sensor noise bank's (99).
+_STREAM = 100
+_AA = cv2.LINE_AA
+
+
+def _fibre(rng: np.random.Generator, size: int, k: int = 3) -> np.ndarray:
+    """Woven-fibre noise: short horizontal and vertical streaks, roughly unit std."""
+    h = cv2.blur(rng.standard_normal((size, size), dtype=np.float32), (k, 1))
+    v = cv2.blur(rng.standard_normal((size, size), dtype=np.float32), (1, k))
+    return (h + v) * (0.5 * k**0.5)
+
+
+def _grid_ids(size: int, pitch: float, stagger: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel tile id and distance (px) to the nearest grout line for a square-ish tile grid."""
+    ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
+    row = np.floor(ys / pitch)
+    xs = xs + (row % 2) * pitch * 0.5 if stagger else xs
+    col = np.floor(xs / pitch)
+    fy, fx = ys / pitch - row, xs / pitch - col
+    edge = np.minimum(np.minimum(fy, 1 - fy), np.minimum(fx, 1 - fx)) * pitch
+    return (row * 1000 + col).astype(np.int64), edge
+
+
+def _per_tile(rng: np.random.Generator, ids: np.ndarray, spread: np.ndarray) -> np.ndarray:
+    """A random (3,) colour offset per tile id, scaled by `spread`, as an (H, W, 3) map."""
+    uniq, inv = np.unique(ids, return_inverse=True)
+    offsets = rng.uniform(-1, 1, (len(uniq), 1)) * spread + rng.uniform(-3, 3, (len(uniq), 3))
+    return offsets[inv.reshape(ids.shape)].astype(np.float32)
+
+
+def _ceramic_tiles(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Glazed pale blue-green square tiles with gray grout lines and a faint glaze mottle."""
+    ids, edge = _grid_ids(size, size / 5.0, stagger=False)
+    base = np.array([172, 204, 206], np.float32)
+    tile = base + _per_tile(rng, ids, np.array([6, 6, 6], np.float32))
+    tile *= 1.0 + 0.015 * _smooth_noise(rng, size, size / 40)[..., None]
+    grout = np.array([128, 130, 128], np.float32) * (1 + 0.05 * _fibre(rng, size)[..., None])
+    half = max(1.0, size / 140)
+    w = np.clip(edge - half + 0.5, 0, 1)[..., None]  # 0 in the grout, anti-aliased edge
+    bevel = np.clip(edge / (3 * half), 0.9, 1.0)[..., None]  # tile edges slightly darker
+    return grout * (1 - w) + tile * bevel * w
+
+
+def _checkered_rug(rng: np.random.Generator, size: int) -> np.ndarray:
+    """A burgundy and cream checkerboard rug with woven fibre texture."""
+    pitch = size / 8.0
+    ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
+    check = ((np.floor(xs / pitch) + np.floor(ys / pitch)) % 2).astype(np.float32)[..., None]
+    dark, light = np.array([128, 34, 46], np.float32), np.array([222, 206, 172], np.float32)
+    img = cv2.GaussianBlur(dark * (1 - check) + light * check, (0, 0), max(0.7, size / 300))
+    return img * (1 + 0.06 * _fibre(rng, size)[..., None])
+
+
+_STRIPES = [
+    (40, 118, 122),
+    (212, 170, 52),
+    (232, 224, 204),
+    (58, 60, 66),
+    (196, 128, 140),
+]
+
+
+def _striped_rug(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Straight horizontal bands of teal, mustard, cream, charcoal and dusty pink, woven."""
+    rows = np.zeros((size, 3), np.float32)
+    y, last = 0, -1
+    while y < size:
+        k = int(rng.integers(len(_STRIPES) - 1))
+        k = k + 1 if k >= last else k  # never the same colour twice in a row
+        h = int(rng.uniform(size / 40, size / 10))
+        rows[y : y + h] = _STRIPES[k]
+        y, last = y + h, k
+    img = np.repeat(rows[:, None], size, axis=1)
+    img = cv2.GaussianBlur(img, (0, 0), max(0.7, size / 300))
+    return img * (1 + 0.07 * _fibre(rng, size)[..., None])
+
+
+def _vein(rng: np.random.Generator, size: int, ang: float) -> np.ndarray:
+    """A meandering crack across the texture in about direction `ang`, as (N, 2) points."""
+    n = 40
+    heading = ang + np.cumsum(rng.normal(0, 0.22, n)) * 0.5
+    step = size * 1.5 / n
+    start = rng.uniform(0, size, 2) - np.array([np.cos(ang), np.sin(ang)]) * size * 0.75
+    return start + np.cumsum(np.stack([np.cos(heading), np.sin(heading)], 1) * step, axis=0)
+
+
+def _marble(rng: np.random.Generator, size: int) -> np.ndarray:
+    """White marble slabs with cloudy gray drifts, thin branching veins and faint seams."""
+    dark = np.zeros((size, size), np.float32)
+    ang = rng.uniform(0.3, 1.2)
+    for _ in range(int(rng.integers(5, 8))):
+        pts = _vein(rng, size, ang + rng.normal(0, 0.25))
+        cv2.polylines(dark, [np.round(pts * 16).astype(np.int32)], False, 1.0, 1, _AA, 4)
+        for _b in range(int(rng.integers(0, 3))):  # a branch leaving the vein at a random point
+            k = int(rng.integers(5, 30))
+            b = _vein(rng, size, ang + rng.choice([-1, 1]) * rng.uniform(0.4, 0.9))[:12]
+            b = b - b[0] + pts[k]
+            cv2.polylines(dark, [np.round(b * 16).astype(np.int32)], False, 0.6, 1, _AA, 4)
+    halo = cv2.GaussianBlur(dark, (0, 0), max(1.5, size / 80))
+    cloud = np.clip(_smooth_noise(rng, size, size / 10), 0, None)
+    amount = np.clip(0.3 * dark + 1.3 * halo + 0.15 * cloud, 0, 0.7)[..., None]
+    base = np.array([234, 232, 227], np.float32)
+    base = base * (1 + 0.015 * _smooth_noise(rng, size, size / 20)[..., None])
+    img = base * (1 - amount) + np.array([112, 114, 124], np.float32) * amount
+    _, edge = _grid_ids(size, size / 2.0, stagger=False)
+    return img * np.where(edge < 0.8, 0.85, 1.0)[..., None]
+
+
+def _terracotta(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Red-orange fired-clay tiles in a staggered grid, mottled, with wide pale grout."""
+    ids, edge = _grid_ids(size, size / 6.0, stagger=True)
+    base = np.array([180, 84, 52], np.float32)
+    tile = base + _per_tile(rng, ids, np.array([18, 10, 6], np.float32))
+    mottle = 0.07 * _smooth_noise(rng, size, size / 60) + 0.04 * _smooth_noise(rng, size, 1.0)
+    tile *= 1 + mottle[..., None]
+    grout = np.array([206, 196, 178], np.float32) * (1 + 0.05 * _fibre(rng, size)[..., None])
+    half = max(1.5, size / 90)
+    w = np.clip(edge - half + 0.5, 0, 1)[..., None]
+    return grout * (1 - w) + tile * w
+
+
+def _dark_slate(rng: np.random.Generator, size: int) -> np.ndarray:
+    """Charcoal blue-gray slate slabs of random lengths, with cleft-rough surfaces and dark joints."""
+    slab_h = max(8, size // 4)
+    tone = np.zeros((size, size, 3), np.float32)
+    joints = np.ones((size, size), np.float32)
+    base = np.array([64, 68, 76], np.float32)
+    for y0 in range(0, size, slab_h):
+        y1 = min(size, y0 + slab_h)
+        x = -int(rng.integers(0, slab_h))
+        while x < size:
+            length = int(slab_h * rng.uniform(1.0, 2.2))
+            xa, xb = max(0, x), min(size, x + length)
+            tone[y0:y1, xa:xb] = base * rng.uniform(0.8, 1.18) + rng.uniform(-4, 4, 3)
+            joints[y0:y1, max(0, xb - 1) : xb + 1] = 0.5
+            x += length
+        joints[y0 : y0 + 2] = 0.5
+    # Cleft surface: layered streaks plus blotches of lighter and darker stone.
+    layers = cv2.GaussianBlur(
+        rng.standard_normal((size, size), dtype=np.float32), (0, 0), sigmaX=size / 30, sigmaY=1.0
+    )
+    layers = (layers - layers.mean()) / (layers.std() + 1e-6)
+    rough = 0.06 * layers + 0.07 * _smooth_noise(rng, size, size / 25)
+    rough += 0.05 * rng.standard_normal((size, size), dtype=np.float32)
+    return tone * ((1 + rough) * joints)[..., None]
+
+
+def _green_shag_rug(rng: np.random.Generator, size: int) -> np.ndarray:
+    """A deep moss-green shag rug: coarse tufts of light and dark pile."""
+    tufts = cv2.GaussianBlur(rng.standard_normal((size, size), dtype=np.float32), (0, 0), 1.2)
+    tufts = (tufts - tufts.mean()) / (tufts.std() + 1e-6)
+    pile = 0.16 * tufts + 0.08 * _fibre(rng, size, 5) + 0.06 * _smooth_noise(rng, size, size / 12)
+    base = np.array([62, 104, 52], np.float32)
+    return base * (1 + pile)[..., None]
+
+
+_BUILDERS = {
+    "ceramic tiles": _ceramic_tiles,
+    "checkered rug": _checkered_rug,
+    "striped rug": _striped_rug,
+    "marble": _marble,
+    "terracotta": _terracotta,
+    "dark slate": _dark_slate,
+    "green shag rug": _green_shag_rug,
+}
+
+
+@lru_cache(maxsize=32)
+def pretrain_floor_texture(floor: str, image_size: int) -> np.ndarray:
+    """The floor's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
+    if floor not in _BUILDERS:
+        raise ValueError(f"unknown floor {floor!r}; choose from {', '.join(PRETRAIN_FLOORS)}")
+    rng = np.random.default_rng([_TEXTURE_SEED, _STREAM + PRETRAIN_FLOORS.index(floor), image_size])
+    tex = np.clip(_BUILDERS[floor](rng, 2 * image_size), 0, 255).round().astype(np.uint8)
+    tex.setflags(write=False)
+    return tex
+
+
+@lru_cache(maxsize=32)
+def _posed(floor: str, image_size: int) -> tuple[np.ndarray, ...]:
+    return pose_texture(pretrain_floor_texture(floor, image_size), image_size)
+
+
+def pretrain_floor_view(rng: np.random.Generator, floor: str, image_size: int) -> np.ndarray:
+    """A float32 camera view of a pretraining floor, cut like the evaluation rooms' views."""
+    return cut_view(rng, _posed(floor, image_size), image_size)
