@@ -17,13 +17,24 @@ import time
 from pathlib import Path
 
 import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
-from vlmvac.config import METHODS, PAPER_METHODS, RunConfig, default_storage
+from vlmvac.config import (
+    BASES,
+    DEVICES,
+    METHODS,
+    OOD_GATES,
+    PAPER_METHODS,
+    RunConfig,
+    default_storage,
+)
 
 # Run options shared by every command that runs days: RunConfig field -> help.
 RUN_OPTIONS = {
     "frames_per_day": "frames per virtual day (the paper: about 270)",
     "image_size": "frame side in pixels for the synthetic world and the student",
     "gate_threshold": "a frame goes to the teacher when no student box reaches this confidence",
+    "ood_gate": "familiarity: the gate also asks about frames unlike the student's training "
+    "frames (confidence x familiarity; our one documented deviation from the paper, which never "
+    "enters a metric); none: the paper's confidence-only gate",
     "teacher": "teacher backend: simulated (offline, answers from the world's truth) or openai "
     "(any OpenAI-compatible chat endpoint: GPT-4o, vLLM, Ollama, LM Studio; key from OPENAI_API_KEY)",
     "teacher_model": "model name sent to the OpenAI-compatible endpoint",
@@ -44,14 +55,26 @@ RUN_OPTIONS = {
     "student": "student detector: builtin (compact torch detector, CPU-friendly) or yolov8n "
     "(ultralytics, pip install -e .[yolo])",
     "student_weights": "YOLOv8n weights (.pt) to start from; without, yolov8n.yaml from random init",
-    "epochs": "training epochs per night",
-    "max_train_seconds": "cap on training time per night (seconds); whichever of epochs/time comes first",
+    "base": "the base every method starts from (and cumulative restarts from): pretrained (the "
+    "built-in student pretrained on other floors and objects, like COCO for YOLOv8n; built once "
+    "and cached) or scratch (random init, an ablation)",
+    "pretrain_frames": "frames of the pretraining world for the built-in student's base",
+    "pretrain_epochs": "epochs of pretraining for the built-in student's base",
+    "base_dir": "folder where pretrained bases are cached (default: STORAGE/base)",
+    "device": "torch device for YOLOv8n (cpu or cuda)",
+    "epochs": "training epochs per night, the same for every method (the paper: 100 on a GPU)",
+    "max_train_seconds": "cap on training time per night (seconds); off by default because a "
+    "wall-clock cap gives methods unequal budgets and breaks comparability",
+    "energy_idle_s": "with NVML, idle GPU power is averaged over this long before each night's "
+    "training and subtracted (the paper's protocol)",
     "threads": "torch CPU threads (0: up to 2)",
     "source": "frame source: world (the synthetic household), folder:PATH (image files; "
     "subfolders are days in name order), video:PATH[@K] (every K-th frame), "
     "rosbag:PATH[#TOPIC][@K] (a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
 }
-OPTIONAL_TYPES = {"max_queries_per_day": int}  # options whose default is None; others are str
+# options whose default is None; others are str
+OPTIONAL_TYPES = {"max_queries_per_day": int, "max_train_seconds": float}
+CHOICES = {"ood_gate": OOD_GATES, "base": BASES, "device": DEVICES}
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -64,6 +87,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
             dest=name,
             type=kind,
             default=default,
+            choices=CHOICES.get(name),
             help=f"{help_} (default: {default})",
         )
     _add_storage(p)
@@ -121,12 +145,70 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     return 0
 
 
+DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
+
+
+def _protocol_storage(args: argparse.Namespace, name: str) -> None:
+    """Runs of demo/reproduce go to STORAGE/NAME; the pretrained base is shared at STORAGE/base."""
+    if args.base_dir is None:
+        args.base_dir = str(args.storage / "base")
+    args.storage = args.storage / name
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     args.days, args.methods, args.seeds = 9, list(PAPER_METHODS), [0]
+    _protocol_storage(args, "demo")
     print(
-        f"vlmvac demo: 9 virtual days x {', '.join(PAPER_METHODS)} on the synthetic world, storage {args.storage}"
+        f"vlmvac demo: the paper's protocol (9 virtual days x {', '.join(PAPER_METHODS)}) on the "
+        f"synthetic world with a smaller budget, {args.epochs} epochs a night for every method "
+        f"(the paper: 100; `vlmvac reproduce` runs the full one); storage {args.storage}"
     )
     return cmd_backfill(args)
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    import json
+
+    from flows.day import backfill
+    from vlmvac import report
+
+    _protocol_storage(args, "reproduce")
+    methods = list(PAPER_METHODS)
+    if args.format == "table":
+        print(
+            f"vlmvac reproduce: the paper's protocol, {', '.join(methods)} x seeds "
+            f"{', '.join(map(str, args.seeds))}, 9 days, {args.epochs} epochs a night for every "
+            f"method, student {args.student} on {args.device}; storage {args.storage}"
+        )
+    t0 = time.perf_counter()
+    backfill(_config(args), 9, methods, args.seeds, args.force, args.workers)
+    rows = [r for r in report.load_metrics(args.storage) if r["seed"] in args.seeds]
+    rows = [r for r in rows if r["method"] in methods]
+    summary = report.summarize(rows, holdout=report.load_holdout(args.storage))
+    if args.format == "json":
+        report.render(args.storage, plots=not args.no_plots)  # per-day tables and plots on disk
+        print(json.dumps(report.summary_json(summary, args.seeds)))
+        return 0
+    print(report.render(args.storage, plots=not args.no_plots))
+    print(f"\nwall time {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    import json
+
+    from vlmvac.day import base_dir, ensure_base
+    from vlmvac.student.pretrain import base_cost
+
+    cfg = RunConfig.from_dict(_config(args))
+    if cfg.base != "pretrained" or cfg.student != "builtin":
+        print("vlmvac pretrain: only the built-in student with --base pretrained has a base")
+        return 2
+    path = ensure_base(cfg, progress=sys.stderr.isatty())
+    print(f"base: {path}")
+    print(json.dumps(base_cost(path)))
+    print(f"(cached under {base_dir(cfg)}; its cost is never counted in a day's energy)")
+    return 0
 
 
 def cmd_day(args: argparse.Namespace) -> int:
@@ -356,7 +438,37 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--force", action="store_true", help="redo days that already finished")
     _add_workers(d)
     d.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
-    d.set_defaults(func=cmd_demo)
+    d.set_defaults(func=cmd_demo, epochs=DEMO_EPOCHS)
+
+    rp = sub.add_parser(
+        "reproduce",
+        help="the paper's experiment: replay, naive, cumulative x seeds, equal epochs, Table I "
+        "beside the paper's numbers",
+    )
+    rp.add_argument(
+        "--seeds",
+        type=lambda s: _csv(s, int),
+        default=[0, 1, 2],
+        help="comma-separated seeds (default: 0,1,2)",
+    )
+    rp.add_argument(
+        "--format",
+        choices=("table", "json"),
+        default="table",
+        help="table, or json: the last line is one JSON object (default: table)",
+    )
+    rp.add_argument("--force", action="store_true", help="redo days that already finished")
+    _add_workers(rp)
+    rp.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    _add_run_options(rp)
+    rp.set_defaults(func=cmd_reproduce)
+
+    pt = sub.add_parser(
+        "pretrain",
+        help="build (or show) the built-in student's pretrained base: other floors and objects",
+    )
+    _add_run_options(pt)
+    pt.set_defaults(func=cmd_pretrain)
 
     b = sub.add_parser("backfill", help="run virtual days 1..N in order for each method and seed")
     b.add_argument("--days", type=int, default=9, help="number of virtual days (default: 9)")

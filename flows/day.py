@@ -115,6 +115,8 @@ def backfill(
         for m in methods
     ]
     logger = get_run_logger()  # worker threads have no flow context of their own
+    if runs:  # every run starts from the same pretrained base: build it once, before fanning out
+        steps.ensure_base(runs[0], log=logger.info)
     if workers <= 1:
         return [row for cfg in runs for row in _run_days(cfg, days, force, logger)]
     # Cumulative trains on everything each night, so it is the longest run: start it first.

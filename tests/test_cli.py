@@ -6,7 +6,9 @@ from flows.cli import build_parser, main
 from vlmvac.pool import Pool
 
 
-@pytest.mark.parametrize("cmd", ["demo", "backfill", "day", "report", "sql", "serve"])
+@pytest.mark.parametrize(
+    "cmd", ["demo", "reproduce", "pretrain", "backfill", "day", "report", "sql", "serve"]
+)
 def test_every_subcommand_explains_itself(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--help"])
@@ -118,6 +120,8 @@ def test_predict_and_export_a_finished_day(tmp_path, capsys):
         max_train_seconds=3.0,
         embedder="tfidf",
         threads=1,
+        pretrain_frames=24,
+        pretrain_epochs=1,
     )
     steps.run_day(cfg, 1)
     images = tmp_path / "imgs"

@@ -12,7 +12,14 @@ from vlmvac.pool.catalog import query_readonly
 from vlmvac.teacher.base import TeacherReply
 
 TINY = dict(
-    frames_per_day=14, image_size=96, epochs=1, max_train_seconds=3.0, embedder="tfidf", threads=1
+    frames_per_day=14,
+    image_size=96,
+    epochs=1,
+    max_train_seconds=3.0,
+    embedder="tfidf",
+    threads=1,
+    pretrain_frames=24,
+    pretrain_epochs=1,
 )
 
 

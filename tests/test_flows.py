@@ -5,7 +5,15 @@ import pytest
 from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
 
-TINY = dict(frames_per_day=14, image_size=96, epochs=1, max_train_seconds=3.0, threads=1)
+TINY = dict(
+    frames_per_day=14,
+    image_size=96,
+    epochs=1,
+    max_train_seconds=3.0,
+    threads=1,
+    pretrain_frames=24,
+    pretrain_epochs=1,
+)
 
 
 @pytest.mark.usefixtures("prefect_harness")

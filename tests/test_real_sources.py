@@ -9,7 +9,15 @@ from vlmvac import day as steps
 from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
 
-TINY = dict(image_size=96, epochs=1, max_train_seconds=3.0, embedder="tfidf", threads=1)
+TINY = dict(
+    image_size=96,
+    epochs=1,
+    max_train_seconds=3.0,
+    embedder="tfidf",
+    threads=1,
+    pretrain_frames=24,
+    pretrain_epochs=1,
+)
 
 
 def _openai_cfg(tmp_path, stub, source: str, **kw) -> RunConfig:

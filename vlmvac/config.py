@@ -8,6 +8,9 @@ from pathlib import Path
 
 METHODS = ("replay", "naive", "cumulative", "random", "balanced", "vision-replay")
 PAPER_METHODS = ("replay", "naive", "cumulative")
+OOD_GATES = ("familiarity", "none")
+BASES = ("pretrained", "scratch")
+DEVICES = ("cpu", "cuda")
 
 
 def default_storage() -> Path:
@@ -28,6 +31,9 @@ class RunConfig:
     image_size: int = 128
     # gate
     gate_threshold: float = 0.9
+    # The gate may also ask about frames unlike the student's training frames (the paper's
+    # future work, our one documented deviation); it never changes a detection or a metric.
+    ood_gate: str = "familiarity"
     # teacher
     teacher: str = "simulated"
     teacher_model: str = "gpt-4o"
@@ -51,17 +57,34 @@ class RunConfig:
     # student
     student: str = "builtin"  # or "yolov8n" (pip install -e .[yolo])
     student_weights: str | None = None  # YOLOv8n .pt to start from; none: yolov8n.yaml, random init
-    # A CPU budget per night (the paper: 100 epochs on a GPU); whichever limit comes first.
-    epochs: int = 8
+    # Every method starts from the base; "pretrained" is the built-in student's analogue of
+    # COCO weights (`vlmvac pretrain`), "scratch" a random init (an ablation).
+    base: str = "pretrained"
+    pretrain_frames: int = 1500
+    pretrain_epochs: int = 12
+    base_dir: str | None = None  # where bases are cached; None: STORAGE/base
+    device: str = "cpu"
+    # The same epochs for every method each night (the paper: 100 on a GPU).
+    epochs: int = 20
     holdout_frames: int = 60  # per room seen so far, scored after each night (forgetting); 0: off
-    max_train_seconds: float = 25.0
+    # A wall-clock cap per night breaks comparability between methods: off unless asked for.
+    max_train_seconds: float | None = None
+    energy_idle_s: float = 10.0  # NVML: idle power averaged over this long before training
     threads: int = 0  # 0: torch's choice capped at 2
     storage: Path = field(default_factory=default_storage)
     run_id: str = ""
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
+        for name, choices in (
+            ("method", METHODS),
+            ("ood_gate", OOD_GATES),
+            ("base", BASES),
+            ("device", DEVICES),
+        ):
+            if getattr(self, name) not in choices:
+                raise ValueError(
+                    f"unknown {name} {getattr(self, name)!r}; choose from {', '.join(choices)}"
+                )
         self.storage = Path(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,8 @@ class Gated:
     scores: np.ndarray
     queried: np.ndarray  # bool mask over the day's frames
     audited: np.ndarray  # confident frames also asked, only to score the student vs the teacher
+    conf: np.ndarray | None = None  # each frame's top confidence alone
+    ood: np.ndarray | None = None  # each frame's familiarity factor (1: none)
 
 
 @dataclass
@@ -101,11 +104,44 @@ def _student_class(cfg: RunConfig):
     raise ValueError(f"unknown student {cfg.student!r}; choose builtin or yolov8n")
 
 
+def base_spec(cfg: RunConfig):
+    """The pretraining that makes the run's base (shared by every seed and method)."""
+    from vlmvac.student.pretrain import PretrainSpec
+
+    return PretrainSpec(
+        image_size=cfg.image_size, frames=cfg.pretrain_frames, epochs=cfg.pretrain_epochs
+    )
+
+
+def base_dir(cfg: RunConfig) -> Path:
+    """Where pretrained bases are cached."""
+    return Path(cfg.base_dir) if cfg.base_dir else cfg.storage / "base"
+
+
+def ensure_base(cfg: RunConfig, progress: bool = False, log=print) -> Path | None:
+    """The built-in student's pretrained base, built and cached on first need (None: no base)."""
+    if cfg.student != "builtin" or cfg.base != "pretrained":
+        return None
+    from vlmvac.student.pretrain import ensure_base as ensure
+
+    return ensure(base_dir(cfg), base_spec(cfg), progress=progress, log=log)
+
+
 def new_student(cfg: RunConfig):
-    """The base student: the built-in detector from the run's seed, or YOLOv8n (weights or yaml)."""
+    """The base student every method starts from (and cumulative restarts from each night).
+
+    Built-in: the pretrained base with fresh suck/avoid heads, or random init (`base=scratch`).
+    YOLOv8n: the user's COCO weights with a new 2-class head, else yolov8n.yaml (random init).
+    """
     if cfg.student == "yolov8n":
-        return _student_class(cfg)(weights=cfg.student_weights, image_size=cfg.image_size)
-    return _student_class(cfg)(image_size=cfg.image_size, seed=cfg.seed)
+        return _student_class(cfg)(
+            weights=cfg.student_weights, image_size=cfg.image_size, device=cfg.device
+        )
+    cls = _student_class(cfg)
+    path = ensure_base(cfg)
+    if path is None:
+        return cls(image_size=cfg.image_size, seed=cfg.seed)
+    return cls.from_base(path, cfg.image_size, seed=cfg.seed)
 
 
 def load_student(cfg: RunConfig, day: int):
@@ -117,13 +153,15 @@ def load_student(cfg: RunConfig, day: int):
         raise FileNotFoundError(
             f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
         )
+    if cfg.student == "yolov8n":
+        return _student_class(cfg).load(path, image_size=cfg.image_size, device=cfg.device)
     return _student_class(cfg).load(path)
 
 
 def save_student(student, path: Path) -> None:
     """Save atomically: a crash never leaves a half-written checkpoint."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".partial.pt")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}-{threading.get_ident()}.partial.pt")
     student.save(tmp)
     os.replace(tmp, path)
 
@@ -153,13 +191,24 @@ def _deferred_from(cfg: RunConfig, source, day: int) -> list[Frame]:
 
 
 def gate(cfg: RunConfig, day: int, frames: list[Frame]) -> Gated:
-    """Run yesterday's student; a frame goes to the teacher when no box reaches the threshold."""
+    """Run yesterday's student; a frame goes to the teacher when no box reaches the threshold.
+
+    With `ood_gate=familiarity` the gate compares confidence x familiarity instead, so frames
+    unlike the student's training frames are asked too; detections (and so every metric) keep
+    the student's own confidences.
+    """
     student = load_student(cfg, day - 1)
-    dets = student.predict([f.image for f in frames]) if frames else []
-    scores = np.array([d.max_score for d in dets], np.float64)
+    if frames and hasattr(student, "detect"):
+        dets, ood = student.detect([f.image for f in frames])
+    else:
+        dets = student.predict([f.image for f in frames]) if frames else []
+        ood = np.ones(len(dets), np.float32)
+    conf = np.array([d.max_score for d in dets], np.float64)
+    ood = np.asarray(ood, np.float64)
+    scores = conf * ood if cfg.ood_gate == "familiarity" else conf
     queried = scores < cfg.gate_threshold
     draw = np.random.default_rng([cfg.seed, day, 99]).random(len(frames))
-    return Gated(dets, scores, queried, ~queried & (draw < cfg.audit))
+    return Gated(dets, scores, queried, ~queried & (draw < cfg.audit), conf, ood)
 
 
 def make_teacher_for(cfg: RunConfig, api_key: str | None = None):
@@ -216,8 +265,12 @@ def append_to_pool(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, result
     keys = _keys(cfg, day)
     by_id = {r.frame_id: r for r in results}
     frame_rows = []
-    for f, sha, score, q in zip(ing.frames, ing.shas, gated.scores, gated.queried):
+    n = len(ing.frames)
+    conf = gated.scores if gated.conf is None else gated.conf
+    ood = np.ones(n) if gated.ood is None else gated.ood
+    for i, (f, sha, score, q) in enumerate(zip(ing.frames, ing.shas, gated.scores, gated.queried)):
         r = by_id.get(f.frame_id)
+        d = gated.detections[i]
         frame_rows.append(
             {
                 **keys,
@@ -228,6 +281,11 @@ def append_to_pool(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, result
                 "room": f.room,
                 "source": cfg.source,
                 "gate_score": float(score),
+                "conf_score": float(conf[i]),
+                "ood_factor": float(ood[i]),
+                "pred_boxes": np.asarray(d.boxes, np.float32).reshape(-1).tolist(),
+                "pred_scores": np.asarray(d.scores, np.float32).reshape(-1).tolist(),
+                "pred_classes": np.asarray(d.classes, np.int64).reshape(-1).tolist(),
                 "queried": bool(q) and (r is None or r.status != "deferred"),
                 "deferred": r is not None and r.status == "deferred",
                 "error": None,
@@ -302,6 +360,7 @@ def evaluate(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, results: lis
     Frames carried over from yesterday's deferred queue are not scored again.
     """
     from vlmvac.metrics import evaluate as prf1
+    from vlmvac.metrics import evaluate_paper
 
     out: dict = {}
     index = {f.frame_id: i for i, f in enumerate(ing.frames) if f.day == day}
@@ -317,13 +376,15 @@ def evaluate(cfg: RunConfig, day: int, ing: Ingested, gated: Gated, results: lis
         # Queried frames are all labelled; confident ones only as an audit sample, so they count
         # 1/fraction each: the estimate is for the whole day, not for the uncertain frames alone.
         audited = {f.frame_id for f, a in zip(ing.frames, gated.audited) if a}
-        m = prf1(
-            [gated.detections[index[r.frame_id]] for r in ok],
-            [r.label for r in ok],
-            conf=cfg.gate_threshold,
-            weights=[1.0 / cfg.audit if r.frame_id in audited else 1.0 for r in ok],
-        )
+        args = ([gated.detections[index[r.frame_id]] for r in ok], [r.label for r in ok])
+        kw = {
+            "conf": cfg.gate_threshold,
+            "weights": [1.0 / cfg.audit if r.frame_id in audited else 1.0 for r in ok],
+        }
+        m = prf1(*args, **kw)
         out.update(f1_teacher=m.f1, precision_teacher=m.precision, recall_teacher=m.recall)
+        m = evaluate_paper(*args, **kw)
+        out.update(f1_paper=m.f1, precision_paper=m.precision, recall_paper=m.recall)
     return out
 
 
@@ -442,7 +503,10 @@ def fine_tune(cfg: RunConfig, day: int, buf: Buffer, progress: bool = False) -> 
     imgs = [images.get(s) for s in buf.shas]
     steps = sample_steps = 0
     seconds = 0.0
-    with EnergyMeter() as meter:
+    import torch
+
+    clock = "thread" if torch.get_num_threads() == 1 else "process"
+    with EnergyMeter(idle_seconds=cfg.energy_idle_s, cpu_clock=clock) as meter:
         if imgs:
             stats = student.fit(
                 imgs,
@@ -512,6 +576,10 @@ def record_metrics(
         "f1_teacher": scores.get("f1_teacher"),
         "precision_teacher": scores.get("precision_teacher"),
         "recall_teacher": scores.get("recall_teacher"),
+        "f1_paper": scores.get("f1_paper"),
+        "precision_paper": scores.get("precision_paper"),
+        "recall_paper": scores.get("recall_paper"),
+        "failed": counts["failed"],
         "frames": counts["frames"],
         "skipped": counts["skipped"],
         "queries": counts["queries"],

@@ -157,6 +157,19 @@ class _Nvml:
             nv.nvmlShutdown()
             raise
 
+    def measure_idle(self, seconds: float, interval: float = 0.5) -> None:
+        """Each GPU's idle power as the mean of samples over `seconds` (the paper: ~10 s)."""
+        samples: list[list[float]] = [[] for _ in self.gpus]
+        end = time.perf_counter() + seconds
+        while True:
+            for g, acc in zip(self.gpus, samples):
+                acc.append(self.nv.nvmlDeviceGetPowerUsage(g.handle) / 1000.0)
+            if time.perf_counter() >= end:
+                break
+            time.sleep(interval)
+        for g, acc in zip(self.gpus, samples):
+            g.idle_w = g.last_w = sum(acc) / len(acc)
+
     @property
     def needs_sampling(self) -> bool:
         return any(g.start_mj is None for g in self.gpus)
@@ -189,7 +202,9 @@ class _Nvml:
             self.nv.nvmlShutdown()
 
 
-def _cpu_seconds() -> float:
+def _cpu_seconds(clock: str = "process") -> float:
+    if clock == "thread":  # this thread alone: runs side by side in one process, 1 torch thread
+        return time.thread_time()
     t = os.times()  # user+sys of every thread, plus children that were waited for
     return t.user + t.system + t.children_user + t.children_system
 
@@ -210,6 +225,9 @@ class EnergyMeter:
     (process CPU seconds x cpu_watts_per_core: an estimate, not a measurement) or "auto"
     (nvml if pynvml sees a GPU and torch, if imported, has CUDA; else rapl if readable; else
     estimate). `nvml` (a pynvml-like module) and `rapl_root` can be injected for tests.
+    idle_seconds: with nvml, idle power is averaged over this long before the block starts (the
+    paper's protocol); 0 takes one reading. cpu_clock: "process" or "thread" (the estimate's CPU
+    seconds of the calling thread only, for runs that share a process one torch thread each).
     """
 
     source: str = "auto"
@@ -217,6 +235,8 @@ class EnergyMeter:
     rapl_root: Path = RAPL_ROOT
     nvml: ModuleType | None = None
     sample_interval: float = 1.0
+    idle_seconds: float = 0.0
+    cpu_clock: str = "process"
     joules: float = field(default=0.0, init=False)
     gross_joules: float = field(default=0.0, init=False)
     idle_watts: float = field(default=0.0, init=False)
@@ -257,7 +277,9 @@ class EnergyMeter:
     def start(self) -> EnergyMeter:
         """Start measuring (what `with` calls)."""
         self.source, self._backend = self._open()
-        self._cpu0 = _cpu_seconds()
+        if isinstance(self._backend, _Nvml) and self.idle_seconds > 0:
+            self._backend.measure_idle(self.idle_seconds)
+        self._cpu0 = _cpu_seconds(self.cpu_clock)
         self._t0 = time.perf_counter()
         if self._backend is not None:
             self._backend.begin(self._t0)
@@ -274,7 +296,7 @@ class EnergyMeter:
             self._sampler = None
         t_end = time.perf_counter()
         self.seconds = t_end - self._t0
-        self.cpu_seconds = max(0.0, _cpu_seconds() - self._cpu0)
+        self.cpu_seconds = max(0.0, _cpu_seconds(self.cpu_clock) - self._cpu0)
         if self._backend is None:
             self.gross_joules = self.joules = self.cpu_seconds * self.cpu_watts_per_core
             self.note = (

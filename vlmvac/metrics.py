@@ -115,6 +115,51 @@ def evaluate(
     return PRF1.from_counts(tp, fp, fn)
 
 
+def evaluate_paper(
+    dets_list: Sequence[Detections],
+    labels: Sequence[Label],
+    conf: float = 0.9,
+    iou: float = 0.5,
+    weights: Sequence[float] | None = None,
+    n_classes: int = 2,
+) -> PRF1:
+    """The paper's F1 (ultralytics `val(conf=0.9)`): P and R per class, averaged, F1 = 2PR/(P+R).
+
+    Only classes with at least one labelled box count (as in ultralytics); a class with labels but
+    no prediction has P = R = 0. The counts returned are the totals over classes.
+    """
+    if len(dets_list) != len(labels):
+        raise ValueError(f"{len(dets_list)} detections for {len(labels)} labels")
+    weights = [1] * len(labels) if weights is None else weights
+    tp, fp, n_true = np.zeros(n_classes), np.zeros(n_classes), np.zeros(n_classes)
+    for d, lab, w in zip(dets_list, labels, weights, strict=True):
+        keep = np.asarray(d.scores).reshape(-1) >= conf
+        classes = np.asarray(d.classes).reshape(-1)[keep]
+        correct = match_boxes(
+            np.asarray(d.boxes).reshape(-1, 4)[keep],
+            np.asarray(d.scores).reshape(-1)[keep],
+            classes,
+            lab.boxes,
+            lab.classes,
+            iou,
+        )
+        tp += w * np.bincount(classes[correct], minlength=n_classes)[:n_classes]
+        fp += w * np.bincount(classes[~correct], minlength=n_classes)[:n_classes]
+        lc = np.asarray(lab.classes, np.int64).reshape(-1)
+        n_true += w * np.bincount(lc, minlength=n_classes)[:n_classes]
+    present = n_true > 0
+    if not present.any():
+        return PRF1(0.0, 0.0, 0.0, 0, int(fp.sum()), 0)
+    pred = tp + fp
+    p_c = np.where(pred > 0, tp / np.maximum(pred, 1e-12), 0.0)[present]
+    r_c = (tp / np.maximum(n_true, 1e-12))[present]
+    p, r = float(p_c.mean()), float(r_c.mean())
+    f1 = 2 * p * r / (p + r) if p + r else 0.0
+    return PRF1(
+        p, r, f1, int(round(tp.sum())), int(round(fp.sum())), int(round((n_true - tp).sum()))
+    )
+
+
 def box_correctness(
     dets_list: Sequence[Detections],
     labels: Sequence[Label],

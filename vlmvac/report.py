@@ -8,6 +8,9 @@ from pathlib import Path
 import numpy as np
 
 BLOCKS = ((1, 3), (4, 6), (7, 9))
+# The paper's Table I (VLM-Vac, ICRA 2025): F1 over days 4-9 and the GPU energy relative to
+# cumulative learning (replay used 47% of its energy).
+PAPER_F1 = {"replay": 0.913, "cumulative": 0.930, "naive": 0.239}
 
 
 def load_metrics(storage: Path) -> list[dict]:
@@ -75,7 +78,9 @@ def summarize(
         seeds = sorted({r["seed"] for r in rs})
         f1_per_seed = [_seed_mean(rs, s, "f1", eval_days) for s in seeds]
         f1t_per_seed = [_seed_mean(rs, s, "f1_teacher", eval_days) for s in seeds]
+        f1p_per_seed = [_seed_mean(rs, s, "f1_paper", eval_days) for s in seeds]
         f1, f1_std = _mean_std(f1_per_seed)
+        f1p, f1p_std = _mean_std(f1p_per_seed)
         blocks = {}
         for a, b in BLOCKS:
             sel = [r for r in rs if a <= r["day"] <= b]
@@ -93,6 +98,9 @@ def summarize(
                 "f1_mean": f1,
                 "f1_std": f1_std,
                 "f1_teacher_mean": _mean_std(f1t_per_seed)[0],
+                "f1_paper_mean": f1p,
+                "f1_paper_std": f1p_std,
+                "f1_paper_reported": PAPER_F1.get(method),
                 "energy_j_per_day": float(np.mean([r["energy_j"] for r in rs])),
                 "energy_source": ",".join(sources),
                 "train_sample_steps": int(sum(r["train_sample_steps"] for r in rs) / len(seeds)),
@@ -132,7 +140,9 @@ def table_one(summary: list[dict]) -> str:
         "seeds",
         "F1 d4-9",
         "+-std",
-        "F1 vs teacher",
+        "F1 paper-metric",
+        "+-std",
+        "paper",
         "energy J/day",
         "source",
         "sample-steps",
@@ -150,7 +160,9 @@ def table_one(summary: list[dict]) -> str:
             s["seeds"],
             s["f1_mean"],
             s["f1_std"],
-            s["f1_teacher_mean"],
+            s["f1_paper_mean"],
+            s["f1_paper_std"],
+            s["f1_paper_reported"],
             s["energy_j_per_day"],
             s["energy_source"],
             s["train_sample_steps"],
@@ -179,6 +191,7 @@ def per_day_table(rows: list[dict]) -> str:
         "F1",
         "P",
         "R",
+        "F1 paper",
         "queried %",
         "trained",
         "sample-steps",
@@ -196,6 +209,7 @@ def per_day_table(rows: list[dict]) -> str:
                 _mean_std([r["f1"] for r in rs])[0],
                 _mean_std([r["precision"] for r in rs])[0],
                 _mean_std([r["recall"] for r in rs])[0],
+                _mean_std([r.get("f1_paper") for r in rs])[0],
                 100.0 * sum(r["queries"] for r in rs) / frames if frames else float("nan"),
                 int(np.mean([r["train_samples"] for r in rs])),
                 int(np.mean([r["train_sample_steps"] for r in rs])),
@@ -216,6 +230,7 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     series = {
         "f1": ("F1 at conf 0.9 (before training)", lambda r: r["f1"]),
+        "f1_paper": ("paper's F1 (class-averaged, vs teacher)", lambda r: r.get("f1_paper")),
         "energy": ("training energy per day (J)", lambda r: r["energy_j"]),
         "queries": (
             "frames sent to the teacher (%)",
@@ -258,7 +273,9 @@ def render(storage: Path, plots: bool = True) -> str:
     if not rows:
         return f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
     parts = [
-        "Table I (mean over days 4-9; +-std across seeds)",
+        "Table I (mean over days 4-9; +-std across seeds). F1: micro, vs the world's truth; "
+        "F1 paper-metric: P and R averaged over suck/avoid vs the teacher's labels (the paper's "
+        "ultralytics val at conf 0.9); paper: the paper's reported F1",
         table_one(summarize(rows, holdout=load_holdout(storage))),
         "",
         "Per day (mean over seeds)",
@@ -274,6 +291,30 @@ def render(storage: Path, plots: bool = True) -> str:
         paths = plot(rows, Path(storage) / "report")
         parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
     return "\n".join(parts)
+
+
+def summary_json(summary: list[dict], seeds: list[int]) -> dict:
+    """The machine-readable Table I of `vlmvac reproduce --format json`."""
+
+    def clean(v):
+        return None if v is None or (isinstance(v, float) and np.isnan(v)) else round(v, 4)
+
+    methods = {}
+    for s in summary:
+        methods[s["method"]] = {
+            "f1": clean(s["f1_mean"]),
+            "f1_std": clean(s["f1_std"]),
+            "f1_paper_metric": clean(s["f1_paper_mean"]),
+            "f1_paper_metric_std": clean(s["f1_paper_std"]),
+            "f1_paper": s["f1_paper_reported"],
+            "sample_steps": s["train_sample_steps"],
+            "energy_j_per_day": clean(s["energy_j_per_day"]),
+            "energy_source": s["energy_source"],
+            "query_pct": [clean(s[f"query_pct_d{a}-{b}"]) for a, b in BLOCKS],
+            "forgetting": clean(s["forgetting"]),
+            "bwt": clean(s["bwt"]),
+        }
+    return {"protocol": "paper", "seeds": list(seeds), "methods": methods}
 
 
 def draw_detections(image: np.ndarray, dets, threshold: float = 0.0) -> np.ndarray:

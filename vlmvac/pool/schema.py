@@ -31,7 +31,13 @@ FRAMES = pa.schema(
         _f("width", _I64, False),
         _f("room", _STR),
         _f("source", _STR, False),
-        _f("gate_score", _F64, False),
+        _f("gate_score", _F64, False),  # what the gate compared with its threshold
+        _f("conf_score", _F64),  # the student's top confidence alone (what metrics see)
+        _f("ood_factor", _F64),  # familiarity in (0, 1]; the gate used it when ood_gate is on
+        # The student's detections at the gate, so a finished run can be re-scored offline.
+        _f("pred_boxes", pa.list_(pa.float32())),
+        _f("pred_scores", pa.list_(pa.float32())),
+        _f("pred_classes", pa.list_(_I64)),
         _f("queried", _BOOL, False),
         _f("deferred", _BOOL, False),
         _f("error", _STR),  # why the frame was skipped (unreadable file), else null
@@ -83,6 +89,11 @@ DAILY_METRICS = pa.schema(
         _f("f1_teacher", _F64),
         _f("precision_teacher", _F64),
         _f("recall_teacher", _F64),
+        # The paper's F1: P and R averaged over the two classes vs the teacher, conf 0.9, IoU 0.5.
+        _f("f1_paper", _F64),
+        _f("precision_paper", _F64),
+        _f("recall_paper", _F64),
+        _f("failed", _I64),  # teacher requests that failed (the day is then not done)
         _f("frames", _I64, False),
         _f("queries", _I64, False),
         _f("deferred", _I64, False),

@@ -28,8 +28,10 @@ from vlmvac.types import AVOID, SUCK, Detections, Label
 
 FORMAT_VERSION = 2
 FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
-MIN_HOLDOUT_FRAMES = 40  # below this, calibration is fitted on the training frames themselves
-HOLDOUT_PRIOR = 10.0  # weight of the in-sample calibration as the prior of the held-out fit
+MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every training frame
+# What a pretrained base keeps: everything but the last layer of each head (as ultralytics keeps
+# every layer of a COCO YOLOv8n whose shape still fits a 2-class head).
+FRESH_HEAD = ("hm.1", "suck")
 
 
 def default_input_size(image_size: int) -> int:
@@ -52,7 +54,7 @@ class BuiltinStudent:
         *,
         top_k: int = 20,
         min_score: float = 0.02,
-        calib_fraction: float = 0.15,
+        calib_fraction: float = 0.2,
         lr: float = 2e-3,
         batch_size: int = 16,
         arch: dict | None = None,
@@ -60,7 +62,6 @@ class BuiltinStudent:
         input_size: int | None = None,
         train_threads: int | None = None,
         channel_shuffle: float = 0.0,
-        use_familiarity: bool = True,
     ):
         self.image_size = int(image_size)
         self.input_size = int(input_size or default_input_size(self.image_size))
@@ -83,7 +84,6 @@ class BuiltinStudent:
         self.net = self.net.to(memory_format=torch.channels_last).eval()
         self.cal_avoid = Platt()
         self.cal_suck = Platt()
-        self.use_familiarity = use_familiarity
         self.familiarity: Familiarity | None = None
         self._last_features = np.zeros((0, 0), np.float32)
 
@@ -135,12 +135,22 @@ class BuiltinStudent:
         self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
     ) -> list[Detections]:
         """Per image: avoid boxes and the full-frame suck box, with calibrated confidences."""
+        return self.detect(images, batch_size)[0]
+
+    def detect(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
+    ) -> tuple[list[Detections], np.ndarray]:
+        """`predict`'s detections, plus each frame's familiarity in (0, 1] (1: no bank yet).
+
+        The familiarity factor is for the gate only (`ood_gate`): detections and every metric
+        use the calibrated confidences alone.
+        """
         logits, boxes, suck, sizes = self._raw(images, batch_size)
         p_avoid = self.cal_avoid(logits)
         p_suck = self.cal_suck(suck)
+        fam = np.ones(len(logits), np.float32)
         if self.familiarity is not None and len(logits):
             fam = self.familiarity.factor(self._last_features)
-            p_avoid, p_suck = p_avoid * fam[:, None], p_suck * fam
         out = []
         for i in range(len(logits)):
             keep = p_avoid[i] >= self.min_score
@@ -160,7 +170,7 @@ class BuiltinStudent:
                     np.concatenate(c)[order],
                 )
             )
-        return out
+        return out, fam
 
     def loss(self, images: Sequence[np.ndarray] | np.ndarray, labels: Sequence[Label]) -> float:
         """The training loss on these frames without augmentation, in eval mode."""
@@ -192,23 +202,23 @@ class BuiltinStudent:
         seed: int = 0,
         progress: bool = False,
     ) -> TrainStats:
-        """Fine-tune from the current weights, then refit the calibration on held-out frames."""
+        """Train on every frame from the current weights, then refit calibration and familiarity.
+
+        As in the official code, the calibration frames are a sample of the training frames
+        (`calib_fraction`, kept in training), so the whole buffer trains.
+        """
         if len(images) != len(labels):
             raise ValueError(f"{len(images)} images for {len(labels)} labels")
         n = len(images)
-        rng = np.random.default_rng([seed, 7])
-        n_hold = int(round(self.calib_fraction * n)) if n >= MIN_HOLDOUT_FRAMES else 0
-        perm = rng.permutation(n)
-        hold, train = np.sort(perm[:n_hold]), np.sort(perm[n_hold:])
         arr, scales = resize_images(images, self.input_size)
         boxes, suck = label_targets(labels, scales)
         with num_threads(self._train_threads()), torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             stats = train_loop(
                 self.net,
-                arr[train],
-                [boxes[i] for i in train],
-                suck[train],
+                arr,
+                boxes,
+                suck,
                 epochs,
                 max_seconds,
                 seed,
@@ -219,27 +229,13 @@ class BuiltinStudent:
                 pos_radius=self.pos_radius,
                 channel_shuffle=self.channel_shuffle,
             )
-        train_frames = ([images[i] for i in train], [labels[i] for i in train])
-        if self.use_familiarity:
-            self._raw(train_frames[0])
-            train_feats = self._last_features
-            held = None
-            if n_hold:
-                self._raw([images[i] for i in hold])
-                held = self._last_features
-            self.familiarity = fit_familiarity(train_feats, held, seed)
-        if n_hold:
-            # The held-out fit decides; the in-sample fit (5x the frames, nearly as honest after
-            # augmented training) is its prior, which tames the variance of ~45 held-out frames.
-            self.calibrate(*train_frames)
-            self.calibrate(
-                [images[i] for i in hold],
-                [labels[i] for i in hold],
-                prior=HOLDOUT_PRIOR,
-                centre=(self.cal_avoid, self.cal_suck),
-            )
-        else:
-            self.calibrate(*train_frames)
+        if n:
+            self._raw(images)
+            self.familiarity = fit_familiarity(self._last_features, None, seed)
+            k = int(round(self.calib_fraction * n))
+            rng = np.random.default_rng([seed, 7])
+            idx = np.sort(rng.permutation(n)[:k]) if k >= MIN_CALIB_FRAMES else np.arange(n)
+            self.calibrate([images[i] for i in idx], [labels[i] for i in idx])
         return stats
 
     def calibrate(
@@ -297,7 +293,6 @@ class BuiltinStudent:
                     "pos_radius": self.pos_radius,
                     "input_size": self.input_size,
                     "channel_shuffle": self.channel_shuffle,
-                    "use_familiarity": self.use_familiarity,
                 },
             },
             Path(path),
@@ -309,7 +304,8 @@ class BuiltinStudent:
         d = torch.load(Path(path), map_location="cpu", weights_only=True)
         if d.get("format") != FORMAT_VERSION:
             raise ValueError(f"unsupported student file format {d.get('format')!r}")
-        s = cls(int(d["image_size"]), threads=threads, **d.get("options", {}))
+        options = {k: v for k, v in d.get("options", {}).items() if k != "use_familiarity"}
+        s = cls(int(d["image_size"]), threads=threads, **options)
         s.net.load_state_dict(d["state_dict"])
         s.net.eval()
         s.cal_avoid = Platt.from_dict(d["cal_avoid"])
@@ -319,4 +315,26 @@ class BuiltinStudent:
             s.familiarity = Familiarity.from_dict(
                 {k: v.numpy() if hasattr(v, "numpy") else v for k, v in fam.items()}
             )
+        return s
+
+    @classmethod
+    def from_base(
+        cls, path: str | Path, image_size: int, seed: int = 0, threads: int | None = None
+    ) -> BuiltinStudent:
+        """A new student on a pretrained backbone (`vlmvac pretrain`) with fresh suck/avoid heads.
+
+        The base's own category head is dropped and the last layer of the avoid heatmap and the
+        suck head start from the run's seed, so the new student is unsure of everything.
+        """
+        d = torch.load(Path(path), map_location="cpu", weights_only=True)
+        s = cls(image_size, seed=seed, threads=threads, **d["student_options"])
+        state = s.net.state_dict()
+        kept = {
+            k: v
+            for k, v in d["state_dict"].items()
+            if k in state and not k.startswith(FRESH_HEAD) and v.shape == state[k].shape
+        }
+        state.update(kept)
+        s.net.load_state_dict(state)
+        s.net.eval()
         return s

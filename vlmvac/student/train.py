@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -176,8 +176,14 @@ def train_loop(
     progress: bool = False,
     pos_radius: float = POS_RADIUS,
     channel_shuffle: float = 0.0,
+    aux: Callable[[np.ndarray, list[np.ndarray]], torch.Tensor] | None = None,
+    aux_params: Sequence[torch.nn.Parameter] = (),
 ) -> TrainStats:
-    """Train in place with AdamW and a one-cycle schedule driven by steps or time, whichever is further."""
+    """Train in place with AdamW and a one-cycle schedule driven by steps or time, whichever is further.
+
+    `aux(batch_indices, augmented_boxes)`, called after each forward pass, adds a loss term (e.g.
+    pretraining's category head, whose parameters `aux_params` are optimised too).
+    """
     n = len(images_u8)
     size = images_u8.shape[1]
     bs = min(batch_size, n)
@@ -187,7 +193,8 @@ def train_loop(
     if n == 0 or total == 0:
         return TrainStats(0, 0, 0, 0.0, 0.0, float("nan"))
     rng = np.random.default_rng(seed)
-    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay, foreach=True)
+    params = [*net.parameters(), *aux_params]
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -221,9 +228,11 @@ def train_loop(
             loss, _ = detection_loss(
                 hm, ltrb, s_logit, hm_t, reg_t, reg_w, torch.from_numpy(suck[idx])
             )
+            if aux is not None:
+                loss = loss + aux(idx, bb)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            torch.nn.utils.clip_grad_norm_(params, 10.0)
             opt.step()
             now = time.perf_counter()
             if step > 0:

@@ -1,0 +1,196 @@
+"""The built-in student's pretrained base: what COCO weights are to the paper's YOLOv8n.
+
+The backbone, FPN and heads learn to find and name *other* objects (their own categories) on
+*other* floors (`vlmvac.world.pretrain`, disjoint from the evaluation rooms). A run's base
+student keeps all of it except the last layer of the avoid heatmap and the suck head, which
+start fresh, so on day 1 it is unsure of everything and asks the teacher, as the paper's did.
+
+The result is cached under a content key of everything that determines it, built on first need,
+and its one-off cost is reported in `<key>.json` beside the weights, never in any day's energy.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import threading
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from vlmvac.student.model import STRIDE
+
+PRETRAIN_VERSION = 1  # bump when the pretraining recipe changes: it is part of the cache key
+_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class PretrainSpec:
+    """Everything that determines a base (with the code versions, it makes the cache key)."""
+
+    image_size: int = 128
+    frames: int = 1500
+    epochs: int = 12
+    seed: int = 0
+    lr: float = 2e-3
+    batch_size: int = 16
+    input_size: int | None = None  # None: the student's default for image_size
+    arch: dict = field(default_factory=dict)
+
+
+def base_key(spec: PretrainSpec) -> str:
+    """A short content key of the spec, the pretraining world's and the recipe's versions."""
+    from vlmvac.world.pretrain import PRETRAIN_WORLD_VERSION
+
+    payload = {"spec": asdict(spec), "world": PRETRAIN_WORLD_VERSION, "recipe": PRETRAIN_VERSION}
+    blob = json.dumps(payload, sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def base_path(cache_dir: str | Path, spec: PretrainSpec) -> Path:
+    """Where the base for `spec` lives (or will live) under cache_dir."""
+    return Path(cache_dir) / f"base-{base_key(spec)}.pt"
+
+
+class _CategoryHead:
+    """A per-cell category classifier on the FPN output, trained at each object's centre cell."""
+
+    def __init__(self, net: torch.nn.Module, n_classes: int, classes: list[np.ndarray]):
+        fpn = net.smooth[0].out_channels
+        self.conv = torch.nn.Conv2d(fpn, n_classes, 1)
+        self.classes = classes
+        self.features: torch.Tensor | None = None
+        self.hook = net.smooth.register_forward_hook(self._keep)
+
+    def _keep(self, _m, _i, out: torch.Tensor) -> None:
+        self.features = out
+
+    def loss(self, idx: np.ndarray, boxes: list[np.ndarray]) -> torch.Tensor:
+        """Cross-entropy of each object's category at its centre cell."""
+        feats = self.features
+        n = feats.shape[-1]
+        rows, ys, xs, ys_cls = [], [], [], []
+        for b, (i, bx) in enumerate(zip(idx, boxes)):
+            for box, c in zip(bx, self.classes[i]):
+                rows.append(b)
+                xs.append(min(max(int((box[0] + box[2]) / 2 // STRIDE), 0), n - 1))
+                ys.append(min(max(int((box[1] + box[3]) / 2 // STRIDE), 0), n - 1))
+                ys_cls.append(int(c))
+        if not rows:
+            return feats.sum() * 0.0
+        picked = feats[torch.tensor(rows), :, torch.tensor(ys), torch.tensor(xs)].float()
+        return F.cross_entropy(self.conv(picked[:, :, None, None]).flatten(1), torch.tensor(ys_cls))
+
+
+def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = None) -> dict:
+    """Train a base from scratch on the pretraining world; returns the file's contents."""
+    from vlmvac.energy import EnergyMeter
+    from vlmvac.student.builtin import BuiltinStudent
+    from vlmvac.student.train import label_targets, num_threads, resize_images, train_loop
+    from vlmvac.types import AVOID, Label
+    from vlmvac.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
+
+    student = BuiltinStudent(
+        spec.image_size,
+        seed=spec.seed,
+        lr=spec.lr,
+        batch_size=spec.batch_size,
+        input_size=spec.input_size,
+        arch=spec.arch,
+    )
+    frames = make_pretrain_frames(spec.seed, spec.frames, spec.image_size)
+    labels = [
+        Label(
+            "object" if len(f.boxes) else "NONE",
+            "avoid" if len(f.boxes) else "suck",
+            len(f.boxes),
+            f.floor,
+            f.boxes,
+            np.full(len(f.boxes), AVOID, np.int64),
+        )
+        for f in frames
+    ]
+    arr, scales = resize_images([f.image for f in frames], student.input_size)
+    boxes, empty = label_targets(labels, scales)
+    head = _CategoryHead(student.net, len(PRETRAIN_CATEGORIES), [f.classes for f in frames])
+    try:
+        with EnergyMeter() as meter, num_threads(threads or student._train_threads()):
+            torch.manual_seed(spec.seed)
+            stats = train_loop(
+                student.net,
+                arr,
+                boxes,
+                empty,
+                spec.epochs,
+                seed=spec.seed,
+                lr=spec.lr,
+                batch_size=spec.batch_size,
+                bf16=student.bf16,
+                progress=progress,
+                pos_radius=student.pos_radius,
+                aux=head.loss,
+                aux_params=list(head.conv.parameters()),
+            )
+    finally:
+        head.hook.remove()
+    return {
+        "format": 1,
+        "key": base_key(spec),
+        "state_dict": {k: v.detach().clone() for k, v in student.net.state_dict().items()},
+        "student_options": {
+            "input_size": student.input_size,
+            "arch": dict(spec.arch),
+            "lr": student.lr,
+            "batch_size": student.batch_size,
+        },
+        "cost": {
+            "frames": spec.frames,
+            "epochs": stats.epochs,
+            "sample_steps": stats.sample_steps,
+            "seconds": round(stats.seconds, 2),
+            "energy_j": round(meter.joules, 1),
+            "energy_source": meter.source,
+            "final_loss": round(stats.final_loss, 4),
+        },
+    }
+
+
+def ensure_base(
+    cache_dir: str | Path, spec: PretrainSpec, progress: bool = False, log=print
+) -> Path:
+    """The cached base for `spec`, pretrained first if missing (one builder at a time)."""
+    path = base_path(cache_dir, spec)
+    if path.exists():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _LOCK, open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be building the same base
+        if path.exists():
+            return path
+        log(
+            f"pretraining the student's base {path.name} ({spec.frames} frames x {spec.epochs} "
+            "epochs on the pretraining world; once, then cached)"
+        )
+        d = pretrain(spec, progress=progress)
+        tmp = path.with_name(f"{path.stem}.{threading.get_ident()}.partial")
+        torch.save(d, tmp)
+        tmp.replace(path)
+        info = {**d["cost"], "key": d["key"], "spec": asdict(spec)}
+        info["created_at"] = datetime.now(timezone.utc).isoformat()
+        path.with_suffix(".json").write_text(json.dumps(info, indent=1))
+        log(
+            f"base {path.name}: {info['seconds']:.0f} s, {info['energy_j']:.0f} J "
+            f"({info['energy_source']}), reported once and never in a day's energy"
+        )
+    return path
+
+
+def base_cost(path: str | Path) -> dict:
+    """The one-off cost recorded beside a base (empty if none was recorded)."""
+    info = Path(path).with_suffix(".json")
+    return json.loads(info.read_text()) if info.exists() else {}
