@@ -65,6 +65,10 @@ RUN_OPTIONS = {
     "epochs": "training epochs per night, the same for every method (the paper: 100 on a GPU)",
     "max_train_seconds": "cap on training time per night (seconds); off by default because a "
     "wall-clock cap gives methods unequal budgets and breaks comparability",
+    "holdout_frames": "held-out frames per room seen so far, scored after each night "
+    "(forgetting); 0: off",
+    "audit_fraction": "share of confident frames also asked, only to score the student against "
+    "the teacher, never trained on (default: all with the simulated teacher, 5%% with a real one)",
     "energy_idle_s": "with NVML, idle GPU power is averaged over this long before each night's "
     "training and subtracted (the paper's protocol)",
     "threads": "torch CPU threads (0: up to 2)",
@@ -73,7 +77,7 @@ RUN_OPTIONS = {
     "rosbag:PATH[#TOPIC][@K] (a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
 }
 # options whose default is None; others are str
-OPTIONAL_TYPES = {"max_queries_per_day": int, "max_train_seconds": float}
+OPTIONAL_TYPES = {"max_queries_per_day": int, "max_train_seconds": float, "audit_fraction": float}
 CHOICES = {"ood_gate": OOD_GATES, "base": BASES, "device": DEVICES}
 
 
@@ -177,11 +181,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.format == "table":
         print(
             f"vlmvac reproduce: the paper's protocol, {', '.join(methods)} x seeds "
-            f"{', '.join(map(str, args.seeds))}, 9 days, {args.epochs} epochs a night for every "
+            f"{', '.join(map(str, args.seeds))}, {args.days} days, {args.epochs} epochs a night for every "
             f"method, student {args.student} on {args.device}; storage {args.storage}"
         )
     t0 = time.perf_counter()
-    backfill(_config(args), 9, methods, args.seeds, args.force, args.workers)
+    backfill(_config(args), args.days, methods, args.seeds, args.force, args.workers)
     rows = [r for r in report.load_metrics(args.storage) if r["seed"] in args.seeds]
     rows = [r for r in rows if r["method"] in methods]
     summary = report.summarize(rows, holdout=report.load_holdout(args.storage))
@@ -450,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=lambda s: _csv(s, int),
         default=[0, 1, 2],
         help="comma-separated seeds (default: 0,1,2)",
+    )
+    rp.add_argument(
+        "--days", type=int, default=9, help="virtual days (default: 9, the paper's protocol)"
     )
     rp.add_argument(
         "--format",

@@ -54,3 +54,32 @@ def test_backfill_three_days_through_prefect(tmp_path):
     assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2) == []
     assert pool.read("daily_metrics").num_rows == 6
     assert pool.read("frames").num_rows == 6 * 14
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_reproduce_prints_table_one_as_json(tmp_path, capsys):
+    import json
+
+    from flows.cli import main
+
+    tiny = ["--frames-per-day", "10", "--image-size", "64", "--epochs", "1", "--threads", "1"]
+    tiny += ["--embedder", "tfidf", "--holdout-frames", "0", "--energy-idle-s", "0"]
+    tiny += ["--pretrain-frames", "16", "--pretrain-epochs", "1", "--no-plots"]
+    args = ["reproduce", "--days", "4", "--seeds", "0", "--workers", "1", "--format", "json"]
+    assert main([*args, *tiny, "--storage", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["protocol"] == "paper" and out["seeds"] == [0]
+    assert set(out["methods"]) == {"replay", "naive", "cumulative"}
+    replay, cumulative = out["methods"]["replay"], out["methods"]["cumulative"]
+    assert replay["f1_paper"] == 0.913 and cumulative["f1_paper"] == 0.930
+    assert 0.0 <= replay["f1"] <= 1.0 and replay["f1_paper_metric"] is not None
+    assert len(replay["query_pct"]) == 3 and replay["query_pct"][0] == 100.0
+    # equal epochs: cumulative trains on everything, naive on today's frames only
+    assert cumulative["sample_steps"] > out["methods"]["naive"]["sample_steps"] > 0
+    # its runs live apart from other runs, and the base is shared beside them
+    assert (tmp_path / "reproduce" / "pool").is_dir() and list((tmp_path / "base").glob("*.pt"))
+    metrics = Pool(tmp_path / "reproduce").read("daily_metrics").to_pylist()
+    assert sorted({(m["method"], m["day"]) for m in metrics}) == sorted(
+        (m, d) for m in ("replay", "naive", "cumulative") for d in (1, 2, 3, 4)
+    )
+    assert all(m["f1_paper"] is not None for m in metrics)

@@ -32,6 +32,9 @@ MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every 
 # What a pretrained base keeps: everything but the last layer of each head (as ultralytics keeps
 # every layer of a COCO YOLOv8n whose shape still fits a 2-class head).
 FRESH_HEAD = ("hm.1", "suck")
+# A fresh head starts near-silent, as YOLOv8's class bias does (p ~ 0.01): a random layer on
+# pretrained features would otherwise be confidently random on day 1.
+FRESH_PRIOR_LOGIT = -4.6
 
 
 def default_input_size(image_size: int) -> int:
@@ -336,5 +339,10 @@ class BuiltinStudent:
         }
         state.update(kept)
         s.net.load_state_dict(state)
+        with torch.no_grad():
+            s.net.hm[-1].weight.mul_(0.01)
+            s.net.hm[-1].bias.fill_(FRESH_PRIOR_LOGIT)
+            s.net.suck.weight.zero_()
+            s.net.suck.bias.fill_(FRESH_PRIOR_LOGIT)
         s.net.eval()
         return s
