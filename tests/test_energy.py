@@ -181,3 +181,36 @@ def test_block_exception_propagates_and_meter_stops() -> None:
 def test_unknown_source() -> None:
     with pytest.raises(ValueError, match="unknown energy source"):
         EnergyMeter("watts")
+
+
+def test_nvml_idle_is_averaged_before_the_block(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0")
+    nv = FakeNvml()
+    readings = iter([40_000, 60_000, 50_000, 70_000] + [90_000] * 1000)  # idle mean: 55 W
+    nv.nvmlDeviceGetPowerUsage = lambda h: next(readings)
+    with EnergyMeter("nvml", nvml=nv, idle_seconds=0.03) as m:
+        nv.energy_mj[0] += 300_000
+    # one reading at open (40 W), then the idle window's samples; the block's counter is intact
+    assert 45.0 <= m.idle_watts <= 65.0 and m.idle_watts != pytest.approx(40.0)
+    assert m.gross_joules == pytest.approx(300.0)
+    assert m.joules == pytest.approx(300.0 - m.idle_watts * m.seconds)
+
+
+def test_thread_clock_counts_only_this_thread() -> None:
+    import threading
+
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            pass
+
+    other = threading.Thread(target=spin)
+    other.start()
+    try:
+        with EnergyMeter("estimate", cpu_clock="thread") as mine:
+            time.sleep(0.3)  # this thread idles while the other one burns CPU
+    finally:
+        stop.set()
+        other.join()
+    assert mine.cpu_seconds < 0.1
