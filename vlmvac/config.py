@@ -65,7 +65,7 @@ class RunConfig:
     base_dir: str | None = None  # where bases are cached; None: STORAGE/base
     device: str = "cpu"
     # The same epochs for every method each night (the paper: 100 on a GPU).
-    epochs: int = 20
+    epochs: int = 30
     holdout_frames: int = 60  # per room seen so far, scored after each night (forgetting); 0: off
     # A wall-clock cap per night breaks comparability between methods: off unless asked for.
     max_train_seconds: float | None = None

@@ -267,6 +267,28 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
     return paths
 
 
+def budget_line(storage: Path) -> str:
+    """Each method's nightly budget and base, from the registered runs: equal budgets or not."""
+    import json
+
+    from vlmvac.pool import Pool
+
+    seen: dict[str, set] = defaultdict(set)
+    for r in Pool(storage).read("runs").to_pylist():
+        c = json.loads(r["config_json"])
+        clock = c.get("max_train_seconds")
+        seen[r["method"]].add(
+            f"{c.get('epochs')} epochs"
+            + (f" or {clock:g} s (a clock: budgets unequal)" if clock else "")
+            + f", {c.get('student', 'builtin')} from {c.get('base', 'scratch')} base"
+            + f", gate {c.get('ood_gate', 'familiarity')}"
+        )
+    budgets = {b for v in seen.values() for b in v}
+    if len(budgets) == 1:
+        return f"budget: every method {budgets.pop()} a night"
+    return "budget: " + "; ".join(f"{m}: {' | '.join(sorted(v))}" for m, v in sorted(seen.items()))
+
+
 def render(storage: Path, plots: bool = True) -> str:
     """The full text report (Table I and per-day table); writes plots under storage/report/."""
     rows = load_metrics(storage)
@@ -277,6 +299,7 @@ def render(storage: Path, plots: bool = True) -> str:
         "F1 paper-metric: P and R averaged over suck/avoid vs the teacher's labels (the paper's "
         "ultralytics val at conf 0.9); paper: the paper's reported F1",
         table_one(summarize(rows, holdout=load_holdout(storage))),
+        budget_line(storage),
         "",
         "Per day (mean over seeds)",
         per_day_table(rows),
