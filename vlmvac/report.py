@@ -179,25 +179,27 @@ def table_one(summary: list[dict]) -> str:
     return format_table(header, rows)
 
 
-def per_day_table(rows: list[dict]) -> str:
-    """One line per method and day, averaged over seeds."""
+PER_DAY_HEADER = [
+    "method",
+    "day",
+    "room",
+    "F1",
+    "P",
+    "R",
+    "F1 paper",
+    "queried %",
+    "trained",
+    "sample-steps",
+    "train s",
+    "energy J",
+]
+
+
+def per_day_rows(rows: list[dict]) -> list[list]:
+    """One row (in `PER_DAY_HEADER`'s columns) per method and day, averaged over seeds."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["method"], r["day"])].append(r)
-    header = [
-        "method",
-        "day",
-        "room",
-        "F1",
-        "P",
-        "R",
-        "F1 paper",
-        "queried %",
-        "trained",
-        "sample-steps",
-        "train s",
-        "energy J",
-    ]
     out = []
     for (method, day), rs in sorted(groups.items()):
         frames = sum(r["frames"] for r in rs)
@@ -217,17 +219,23 @@ def per_day_table(rows: list[dict]) -> str:
                 float(np.mean([r["energy_j"] for r in rs])),
             ]
         )
-    return format_table(header, out)
+    return out
 
 
-def plot(rows: list[dict], out_dir: Path) -> list[Path]:
-    """PNG plots of F1, energy and query % per day (mean over seeds, std band when >1 seed)."""
+def per_day_table(rows: list[dict]) -> str:
+    """One line per method and day, averaged over seeds."""
+    return format_table(PER_DAY_HEADER, per_day_rows(rows))
+
+
+def figures(rows: list[dict]) -> dict:
+    """Matplotlib figures of F1, paper-F1, energy and query % per day (mean over seeds, std band
+    when >1 seed), keyed f1, f1_paper, energy, queries; the caller closes them."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     series = {
         "f1": ("F1 at conf 0.9 (before training)", lambda r: r["f1"]),
         "f1_paper": ("paper's F1 (class-averaged, vs teacher)", lambda r: r.get("f1_paper")),
@@ -238,7 +246,7 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
         ),
     }
     sources = ",".join(sorted({r["energy_source"] for r in rows}))
-    paths = []
+    out = {}
     for key, (title, get) in series.items():
         fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
         for method in sorted({r["method"] for r in rows}):
@@ -256,10 +264,23 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
             ax.plot(days, mean, marker="o", label=method)
             ax.fill_between(days, mean - std, mean + std, alpha=0.2)
         ax.set_xlabel("day")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(title + (f" [{sources}]" if key == "energy" else ""))
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()
+        out[key] = fig
+    return out
+
+
+def plot(rows: list[dict], out_dir: Path) -> list[Path]:
+    """PNG plots of F1, paper-F1, energy and query % per day (see `figures`) under out_dir."""
+    figs = figures(rows)  # selects the Agg backend before pyplot is imported here
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for key, fig in figs.items():
         path = out_dir / f"{key}_per_day.png"
         fig.savefig(path)
         plt.close(fig)
