@@ -341,6 +341,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     from vlmvac import report
 
     print(report.render(args.storage, plots=not args.no_plots))
+    if args.html:
+        from vlmvac.report_html import write_html
+
+        print(f"HTML report: {write_html(args.storage, args.html)}")
     return 0
 
 
@@ -577,6 +581,12 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="Table I, the per-day table and PNG plots from daily_metrics")
     _add_storage(r)
     r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    r.add_argument(
+        "--html",
+        type=Path,
+        metavar="FILE",
+        help="also write one self-contained HTML page (tables, plots, forgetting, buffers)",
+    )
     r.set_defaults(func=cmd_report)
 
     q = sub.add_parser(
