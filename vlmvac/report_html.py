@@ -44,8 +44,9 @@ table{border-collapse:collapse;background:#fff;margin:6px 0;font-variant-numeric
 th,td{border:1px solid #dde1e7;padding:3px 7px;white-space:nowrap;font-size:13px}
 th{background:#eef1f5;font-weight:600;text-align:center;white-space:normal}td.num{text-align:right}
 tbody tr:nth-child(even){background:#fafbfc}td.f1{font-weight:600}
-.plots,.heat,.gallery{display:flex;flex-wrap:wrap;gap:10px}
-.plots img{width:600px;max-width:100%;background:#fff;border:1px solid #dde1e7}
+.heat,.gallery{display:flex;flex-wrap:wrap;gap:10px}
+.plots{display:grid;grid-template-columns:repeat(auto-fill,minmax(320px,1fr));gap:10px}
+.plots img{width:100%;box-sizing:border-box;background:#fff;border:1px solid #dde1e7}
 .heat figure{margin:0;background:#fff;border:1px solid #dde1e7;padding:4px}
 .clusters{display:flex;flex-wrap:wrap;gap:8px;align-items:flex-start}
 .cluster{background:#fff;border:1px solid #dde1e7;padding:2px 6px 6px;box-sizing:border-box}
@@ -381,8 +382,8 @@ def build_html(
     budget = "" if budget == "budget: " else budget  # no runs registered
     parts = [
         head,
-        '<nav><a href="#table-i">Table I</a><a href="#per-day-h">per day</a>'
-        '<a href="#plots">plots</a><a href="#forgetting">forgetting</a>'
+        '<nav><a href="#table-i">Table I</a><a href="#plots">plots</a>'
+        '<a href="#per-day-h">per day</a><a href="#forgetting">forgetting</a>'
         '<a href="#galleries">buffers</a></nav>',
         '<h2 id="table-i">Table I</h2>',
         f'<p class="note">Mean over {_e(days)}, ± std across seeds. F1: micro, vs the world\'s '
@@ -397,11 +398,11 @@ def build_html(
             '<p class="note">Some runs have no ground truth (real frames): their F1 is only '
             "measured against the teacher's labels, as in the paper.</p>"
         )
-    parts += ['<h2 id="per-day-h">Per day (mean over seeds)</h2>', per_day_html(rows)]
     plots = []
     for key, fig in report.figures(rows).items():
         plots.append(f'<img src="{data_uri(figure_png(fig))}" alt="{_e(key)} per day">')
     parts += ['<h2 id="plots">Per-day plots</h2>', f'<div class="plots">{"".join(plots)}</div>']
+    parts += ['<h2 id="per-day-h">Per day (mean over seeds)</h2>', per_day_html(rows)]
     parts.append('<h2 id="forgetting">Forgetting: held-out F1 of each room after each night</h2>')
     parts.append(
         heatmaps_html(holdout)
