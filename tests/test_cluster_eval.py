@@ -19,7 +19,7 @@ from vlmvac.cluster_eval import (
     true_class,
     weighted_purity,
 )
-from vlmvac.embed import make_embedder
+from vlmvac.embed import answer_text, make_embedder
 from vlmvac.replay import kmeans_labels
 from vlmvac.teacher import ParsedAnswer, TeacherReply
 
@@ -94,9 +94,48 @@ def test_language_features_cluster_consistent_answers_perfectly():
     assert x.shape == (13, 512)
     assert np.allclose(x[0], x[3]) and not np.allclose(x[0], x[1])
     assert purity(truth, kmeans_labels(x, 4, 0)) == 1.0
-    fields = language_features(answers, make_embedder("tfidf"), fields=True)
+    fields = language_features(answers, make_embedder("tfidf"), "fields")
     assert fields.shape == (13, 1024)
     assert np.allclose(np.linalg.norm(fields, axis=1), 1.0, atol=1e-5)
+    with pytest.raises(ValueError, match="unknown variant"):
+        language_features(answers, make_embedder("tfidf"), "words")
+
+
+def test_language_features_are_what_the_replay_embeds():
+    # The study's `language` takes embed_day's path (answer_text, then make_embedder().embed),
+    # and a bare model passed in is wrapped the same way.
+    answers = [ParsedAnswer("paper clips", "avoid", 2, "hardwood"), "garbled reply"]
+    texts = [answer_text("paper clips", "avoid", 2, "hardwood"), "garbled reply"]
+    want = make_embedder("tfidf").embed(texts)
+    np.testing.assert_allclose(language_features(answers, make_embedder("tfidf")), want)
+    bare = make_embedder("tfidf", fields=False)
+    np.testing.assert_allclose(language_features(answers, bare), want)
+    np.testing.assert_allclose(language_features(answers, bare, "line"), bare.embed(texts))
+
+
+def test_count_and_wording_do_not_split_a_class():
+    # One (item, floor) said with different counts, actions' case and plural: one point.
+    answers = [
+        ParsedAnswer("nails", "avoid", 1, "wooden floor"),
+        ParsedAnswer("nail", "avoid", 3, "wooden floor"),
+        ParsedAnswer("crumbs", "suck", 1, "gray carpet"),
+        ParsedAnswer("crumb", "suck", 2, "gray carpet"),
+    ]
+    x = language_features(answers, make_embedder("tfidf"))
+    assert np.allclose(x[0], x[1]) and np.allclose(x[2], x[3])
+    line = language_features(answers, make_embedder("tfidf"), "line")
+    assert not np.allclose(line[0], line[1])  # the paper's whole line keeps them apart
+
+
+def test_kmeans_labels_dedupes_rows_with_the_same_result():
+    rng = np.random.default_rng(0)
+    centres = rng.normal(size=(5, 6)) * 5
+    x = np.repeat(centres + rng.normal(size=(5, 6)) * 0.1, [30, 1, 7, 12, 2], axis=0)
+    labels = kmeans_labels(x, 5, 0)
+    assert labels.shape == (52,) and len(set(labels.tolist())) == 5
+    assert purity(np.repeat(np.arange(5), [30, 1, 7, 12, 2]), labels) == 1.0
+    assert kmeans_labels(x, 20, 0).max() == 4  # never more clusters than distinct rows
+    assert kmeans_labels(np.zeros((0, 6)), 5, 0).shape == (0,)
 
 
 def test_run_cluster_eval_tiny_json_shape(tmp_path):
@@ -115,6 +154,7 @@ def test_run_cluster_eval_tiny_json_shape(tmp_path):
         assert {"purity", "weighted_purity", "nmi", "ari", "seconds"} <= set(scores)
         assert 0.0 < scores["purity"] <= 1.0 and 0.0 < scores["weighted_purity"] <= 1.0
     assert out["features"]["language"]["embedder"] == "tfidf"
+    assert out["features"]["language"]["text"] == "answer"
     assert (tmp_path / "clusters_language.png").is_file()
 
 

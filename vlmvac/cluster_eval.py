@@ -17,7 +17,7 @@ import numpy as np
 from vlmvac.types import Frame
 
 DEFAULT_FEATURES = ("language", "student", "colour")
-LANGUAGE_FEATURES = ("language", "language_fields", "language_canonical")
+LANGUAGE_FEATURES = ("language", "language_line", "language_fields", "language_canonical")
 
 
 def _encode(labels: Sequence) -> np.ndarray:
@@ -142,22 +142,35 @@ def _embed_unique(embedder, texts: list[str]) -> np.ndarray:
     return vecs[[index[t] for t in texts]]
 
 
-def language_features(answers: list, embedder, fields: bool = False) -> np.ndarray:
-    """Embeddings of the answers' `answer_text` (raw text for unparseable ones).
+def answer_embedder(embedder):
+    """`embedder` as the replay embeds answers: an `AnswerEmbedder`, wrapping a bare model."""
+    from vlmvac.embed import AnswerEmbedder
 
-    With `fields`, item and floor are embedded separately and concatenated (equal weight),
-    a variant that keeps the floor from being drowned by the item's words.
+    return embedder if isinstance(embedder, AnswerEmbedder) else AnswerEmbedder(embedder)
+
+
+def language_features(answers: list, embedder, variant: str = "answer") -> np.ndarray:
+    """Embeddings of the answers (raw text for unparseable ones), by `variant`.
+
+    `answer`: the answers' `answer_text` through `answer_embedder(embedder)`, exactly what the
+    replay clusters. `line`: the whole line through the bare model (the paper's input). `fields`:
+    the raw item and floor through the bare model, concatenated with equal weight.
     """
     from vlmvac.embed import answer_text
 
-    if not fields:
-        texts = [
-            a if isinstance(a, str) else answer_text(a.item, a.action, a.count, a.floor)
-            for a in answers
-        ]
-        return _embed_unique(embedder, texts)
-    items = _embed_unique(embedder, [a if isinstance(a, str) else a.item for a in answers])
-    floors = _embed_unique(embedder, [a if isinstance(a, str) else a.floor for a in answers])
+    bare = getattr(embedder, "base", embedder)
+    texts = [
+        a if isinstance(a, str) else answer_text(a.item, a.action, a.count, a.floor)
+        for a in answers
+    ]
+    if variant == "answer":
+        return _embed_unique(answer_embedder(embedder), texts)
+    if variant == "line":
+        return _embed_unique(bare, texts)
+    if variant != "fields":
+        raise ValueError(f"unknown variant {variant!r}; choose answer, line or fields")
+    items = _embed_unique(bare, [a if isinstance(a, str) else a.item for a in answers])
+    floors = _embed_unique(bare, [a if isinstance(a, str) else a.floor for a in answers])
     return (np.concatenate([items, floors], axis=1) / np.sqrt(2.0)).astype(np.float32)
 
 
@@ -207,9 +220,10 @@ def run_cluster_eval(
 ) -> dict:
     """Cluster `frames` world frames in each feature space and score against (item, floor).
 
-    Features: `language` (MiniLM over the simulated teacher's parsed answers, the paper's method),
-    `language_fields` and `language_canonical` (variants, see `language_features` and
-    `teacher_texts`), `student` (the given student, else one trained for `student_seconds`),
+    Features: `language` (the simulated teacher's parsed answers embedded as the replay embeds
+    them), `language_line` (the paper's whole line through the bare model), `language_fields` and
+    `language_canonical` (variants, see `language_features` and `teacher_texts`), `student` (the
+    given student, else one trained for `student_seconds`),
     `colour` (ColourTextureFeatures) and `resnet50` (added when `resnet50_weights` is set).
     `embedder` is a name for `make_embedder` or an object with `.embed(texts)`.
     """
@@ -240,8 +254,10 @@ def run_cluster_eval(
             if canonical not in answers:
                 answers[canonical] = teacher_texts(data, seed, canonical=canonical)
             emb = make_embedder(embedder) if isinstance(embedder, str) else embedder
-            x = language_features(answers[canonical], emb, fields=name == "language_fields")
+            variant = {"language_line": "line", "language_fields": "fields"}.get(name, "answer")
+            x = language_features(answers[canonical], emb, variant)
             extra["embedder"] = getattr(emb, "name", type(emb).__name__)
+            extra["text"] = variant
         elif name == "student":
             if student is None:
                 _log(progress, f"training a student for up to {student_seconds:.0f} s")

@@ -21,8 +21,38 @@ class Embedder(Protocol):
 
 
 def answer_text(item: str, action: str, count: int, floor: str) -> str:
-    """What is embedded, as in the paper: item, action, count and floor of one answer."""
+    """One answer as a line (item, action, count, floor): what `make_embedder().embed` takes."""
     return f"{item}, {action}, {count}, {floor}"
+
+
+# What is clustered (see AnswerEmbedder): the floor, said in a carrier sentence, weighs this much
+# against the item. Chosen with cluster-eval over world seeds 0-15 (the only tuned number); a sharp
+# optimum: 1.25 keeps purity >= 0.93 on all 16 seeds, 1.2 and 1.3 drop below on 1 and 4 of them.
+FLOOR_WEIGHT = 1.25
+FLOOR_CARRIER = "the floor is {}"
+_UNCHANGED_PLURALS = frozenset(
+    {"feces", "scissors", "glasses", "pants", "clothes", "debris", "series", "species", "lens"}
+)
+
+
+def singular(phrase: str) -> str:
+    """The phrase with its last word singular: nails → nail, puzzle pieces → puzzle piece."""
+    head, _, word = phrase.rpartition(" ")
+    low = word.lower()
+    if len(low) < 4 or low in _UNCHANGED_PLURALS or low.endswith(("ss", "us", "is")):
+        return phrase
+    if low.endswith("ies"):
+        word = word[:-3] + "y"
+    elif low.endswith(("ches", "shes", "xes", "sses")):
+        word = word[:-2]
+    elif low.endswith("s"):
+        word = word[:-1]
+    return f"{head} {word}" if head else word
+
+
+def cluster_fields(item: str, floor: str) -> tuple[str, str]:
+    """The two texts embedded to cluster an answer: its item, singular; its floor in a sentence."""
+    return singular(item), FLOOR_CARRIER.format(floor)
 
 
 def _normalise(x: np.ndarray) -> np.ndarray:
@@ -150,22 +180,83 @@ class OpenAIEmbedder:
         return out
 
 
+class AnswerEmbedder:
+    """Embeds teacher answer lines for clustering: item and floor apart, then their weighted sum.
+
+    The whole line (the paper's input) lets count and action spread one (item, floor) class and
+    drowns the floor: mean class purity 0.906 / 0.864 / 0.819 on cluster-eval seeds 0-2. Embedding
+    `cluster_fields` apart and adding `floor_weight` x the floor: 0.959 / 0.957 / 0.947 (0.930-0.958
+    on seeds 3-15). Lighter floors merge (gray with zigzag carpet, 0.91 mean at 1.0); heavier ones
+    split by wording (zigzag vs chevron vs patterned carpet, 0.87 at 1.4). Texts that are not
+    `item, avoid/suck, count, floor` are embedded whole, as by `base`; vectors keep `base`'s dim.
+    """
+
+    def __init__(self, base: Embedder, floor_weight: float = FLOOR_WEIGHT):
+        self.base = base
+        self.floor_weight = floor_weight
+
+    def __repr__(self) -> str:
+        return f"AnswerEmbedder({self.base!r}, floor_weight={self.floor_weight})"
+
+    @property
+    def name(self) -> str:
+        return self.base.name
+
+    @property
+    def dim(self) -> int:
+        return self.base.dim
+
+    def embed(self, texts: list[str]) -> np.ndarray:
+        from vlmvac.teacher.parse import AnswerParseError, parse_answer
+
+        fields: list[tuple[str, str] | None] = []
+        for t in texts:
+            try:
+                a = parse_answer(t)
+            except AnswerParseError:
+                fields.append(None)
+            else:
+                fields.append(cluster_fields(a.item, a.floor))
+        wanted = [t for t, f in zip(texts, fields) if f is None]
+        wanted += [s for f in fields if f is not None for s in f]
+        unique = list(dict.fromkeys(wanted))  # one call to the base model, each text once
+        if not unique:
+            return self.base.embed([])
+        vecs = self.base.embed(unique)
+        at = {s: i for i, s in enumerate(unique)}
+        out = np.stack(
+            [
+                vecs[at[t]] if f is None else vecs[at[f[0]]] + self.floor_weight * vecs[at[f[1]]]
+                for t, f in zip(texts, fields)
+            ]
+        )
+        return _normalise(out)
+
+
 _CACHE: dict[tuple, Embedder] = {}
 _LOCK = threading.Lock()
 
 
-def make_embedder(name: str = "minilm", **kw) -> Embedder:
-    """An embedder by name (`minilm`, `tfidf`, `openai`); loaded once per process."""
-    key = (name, tuple(sorted(kw.items())))
+def make_embedder(name: str = "minilm", fields: bool = True, **kw) -> Embedder:
+    """An answer embedder by name (`minilm`, `tfidf`, `openai`), loaded once per process.
+
+    With `fields` (the default) the model is wrapped in `AnswerEmbedder`, so answer lines are
+    embedded the way they are clustered; `fields=False` gives the bare model.
+    """
+    key = (name, fields, tuple(sorted(kw.items())))
     with _LOCK:
         if key in _CACHE:
             return _CACHE[key]
-        if name == "minilm":
-            _CACHE[key] = MiniLMEmbedder(**kw)
-        elif name == "tfidf":
-            _CACHE[key] = TfidfEmbedder(**kw)
-        elif name == "openai":
-            _CACHE[key] = OpenAIEmbedder(**kw)
-        else:
-            raise ValueError(f"unknown embedder {name!r}; choose minilm, tfidf or openai")
+        bare = (name, False, key[2])
+        if bare not in _CACHE:
+            if name == "minilm":
+                _CACHE[bare] = MiniLMEmbedder(**kw)
+            elif name == "tfidf":
+                _CACHE[bare] = TfidfEmbedder(**kw)
+            elif name == "openai":
+                _CACHE[bare] = OpenAIEmbedder(**kw)
+            else:
+                raise ValueError(f"unknown embedder {name!r}; choose minilm, tfidf or openai")
+        if fields:
+            _CACHE[key] = AnswerEmbedder(_CACHE[bare])
         return _CACHE[key]
