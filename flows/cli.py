@@ -339,23 +339,39 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from vlmvac import report
+    from vlmvac.pool.catalog import StorageError
 
-    print(report.render(args.storage, plots=not args.no_plots))
+    try:
+        print(report.render(args.storage, plots=not args.no_plots))
+    except StorageError as e:
+        print(f"vlmvac report: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
 def cmd_sql(args: argparse.Namespace) -> int:
-    from vlmvac.pool.catalog import ReadOnlyQueryError, format_result, query_readonly
+    from vlmvac.pool.catalog import (
+        TRUNCATED_NOTE,
+        ReadOnlyQueryError,
+        StorageError,
+        format_result,
+        query_readonly,
+    )
 
     try:
-        cols, rows = query_readonly(args.storage, args.query)
-    except ReadOnlyQueryError as e:
+        result = query_readonly(
+            args.storage, args.query, args.limit or None, args.timeout or None, args.memory_limit
+        )
+    except (ReadOnlyQueryError, StorageError) as e:
         print(f"vlmvac sql: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # a user's SQL error is reported, not a traceback
         print(f"vlmvac sql: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
-    print(format_result(cols, rows, args.format))
+    cols, rows = result
+    print(format_result(cols, rows, args.format, truncated=result.truncated))
+    if result.truncated and args.format != "table":
+        print(f"vlmvac sql: {len(rows)} rows, {TRUNCATED_NOTE}", file=sys.stderr)
     return 0
 
 
@@ -591,6 +607,21 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "csv", "json"),
         default="table",
         help="output format (default: table)",
+    )
+    q.add_argument(
+        "--limit",
+        type=int,
+        default=10_000,
+        help="row cap, said when it cuts (default: 10000; 0: none)",
+    )
+    q.add_argument(
+        "--timeout",
+        type=float,
+        default=300.0,
+        help="seconds before the query stops (default: 300; 0: none)",
+    )
+    q.add_argument(
+        "--memory-limit", default="2GB", help="DuckDB memory limit for the query (default: 2GB)"
     )
     q.set_defaults(func=cmd_sql)
 

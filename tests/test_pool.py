@@ -327,6 +327,7 @@ def test_catalog_views_queryable(tmp_path: Path) -> None:
     pool.write_day("frames", RUN, 1, sample_rows("frames", 3, 1))
     refresh_catalog(root)
     con = duckdb.connect(str(path), read_only=True)
+    con.execute(f"SET file_search_path='{root}'")  # the views name files relative to the root
     refresh_catalog(root)  # a reader holding the file open does not block a refresh
     pool.write_day("frames", RUN, 2, sample_rows("frames", 2, 2))  # globs see new days
     assert con.sql("SELECT count(*) FROM frames").fetchall() == [(5,)]

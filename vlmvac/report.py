@@ -290,8 +290,13 @@ def budget_line(storage: Path) -> str:
 
 
 def render(storage: Path, plots: bool = True) -> str:
-    """The full text report (Table I and per-day table); writes plots under storage/report/."""
-    rows = load_metrics(storage)
+    """The full text report (Table I and per-day table); writes plots under storage/report/.
+
+    Raises StorageError when `storage` is missing or not a folder.
+    """
+    from vlmvac.pool.catalog import check_storage
+
+    rows = load_metrics(check_storage(storage))
     if not rows:
         return f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
     parts = [

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as dt
 import io
@@ -9,16 +10,27 @@ import json
 import math
 import os
 import re
+import select
+import signal
+import socket
+import threading
+import time
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
 import duckdb
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from .schema import TABLES
 
 CATALOG_NAME = "catalog.duckdb"
+PART = "part-0.parquet"  # the one file of a (table, run, day) partition; any other file is ignored
+DEFAULT_LIMIT = 10_000
+DEFAULT_TIMEOUT_S = 300.0
+DEFAULT_MEMORY_LIMIT = "2GB"
+TRUNCATED_NOTE = "cut at the row cap: the result has more; raise --limit or add LIMIT"
 _READ_PRAGMAS = {
     "table_info",
     "show",
@@ -31,14 +43,69 @@ _READ_PRAGMAS = {
     "functions",
     "storage_info",
 }
-_FORBIDDEN = ("COPY", "ATTACH", "DETACH", "INSTALL", "LOAD", "EXPORT", "IMPORT", "CHECKPOINT")
-_FORBIDDEN_RE = re.compile(r"\b(" + "|".join(_FORBIDDEN) + r")\b", re.IGNORECASE)
-# string literals, quoted identifiers and comments, removed before the keyword scan
+_ST = duckdb.StatementType
+# string literals, quoted identifiers and comments, blanked out before looking for words
 _QUOTED_RE = re.compile(r"'(?:[^']|'')*'|\"(?:[^\"]|\"\")*\"|--[^\n]*|/\*.*?\*/", re.DOTALL)
+# a partition file named in a DuckDB error message (absolute, or relative to the storage root)
+_FILE_IN_MESSAGE = re.compile(
+    r"""['"]((?:[^'"]*/)?pool/[^'"/]+/run_id=[^'"/]+/day=\d+/""" + re.escape(PART) + r""")['"]"""
+)
+# DuckDB errors that a damaged file (not a user's SQL) can raise while scanning
+_SCAN_ERRORS = (
+    duckdb.IOException,
+    duckdb.InvalidInputException,
+    duckdb.InternalException,
+    duckdb.SerializationException,
+)
 
 
 class ReadOnlyQueryError(ValueError):
     """A user query that `vlmvac sql` refuses because it could change something."""
+
+
+class StorageError(ValueError):
+    """A storage root that is not a folder (missing, a typo, or a file)."""
+
+
+class QueryStopped(RuntimeError):
+    """A `vlmvac sql` query stopped by Ctrl-C or by its timeout."""
+
+
+class DamagedPartitionError(RuntimeError):
+    """A pool partition file that cannot be read: the error names the file, table, run and day."""
+
+    def __init__(self, path: str | os.PathLike, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        parts = self.path.parts
+        self.table = parts[-4] if len(parts) >= 4 else "?"
+        self.run_id = parts[-3].removeprefix("run_id=") if len(parts) >= 4 else "?"
+        self.day = parts[-2].removeprefix("day=") if len(parts) >= 4 else "?"
+        super().__init__(
+            f"damaged pool file {self.path} (table {self.table}, run {self.run_id}, "
+            f"day {self.day}): {reason}; move it out of the pool and re-run that day"
+        )
+
+
+class QueryResult(tuple):
+    """`(columns, rows)` of a query, with `truncated` set when the row cap cut the rows."""
+
+    truncated: bool
+
+    def __new__(cls, columns: list[str], rows: list[tuple], truncated: bool = False) -> QueryResult:
+        self = super().__new__(cls, (columns, rows))
+        self.truncated = truncated
+        return self
+
+    @property
+    def columns(self) -> list[str]:
+        """The column names."""
+        return self[0]
+
+    @property
+    def rows(self) -> list[tuple]:
+        """The rows (at most the row cap)."""
+        return self[1]
 
 
 def sql_literal(text: str) -> str:
@@ -64,43 +131,144 @@ def duck_type(typ: pa.DataType) -> str:
     return names[typ]
 
 
-def table_glob(root: str | os.PathLike, name: str) -> Path:
-    """The absolute glob of table `name`'s partition files."""
-    return Path(root).resolve() / "pool" / name / "run_id=*" / "day=*" / "*.parquet"
+def check_storage(root: str | os.PathLike) -> Path:
+    """`root` if it is an existing folder; StorageError saying what it is otherwise."""
+    root = Path(root)
+    if not root.exists():
+        raise StorageError(
+            f"storage {root} does not exist: check --storage "
+            "(or run `vlmvac demo` or `vlmvac backfill` first)"
+        )
+    if not root.is_dir():
+        raise StorageError(f"storage {root} is a file, not a storage folder: check --storage")
+    return root
 
 
-def has_files(root: str | os.PathLike, name: str) -> bool:
-    """Whether table `name` has at least one partition file."""
-    return next((Path(root) / "pool" / name).glob("run_id=*/day=*/*.parquet"), None) is not None
+def partition_glob(name: str, run_id: str = "*", day: int | str = "*") -> str:
+    """The glob of table `name`'s partition files relative to the storage root (one run/day)."""
+    return f"pool/{name}/run_id={run_id}/day={day}/{PART}"
 
 
-def table_select(root: str | os.PathLike, name: str) -> str:
-    """A SELECT over table `name`'s files, or a typed empty SELECT when it has none yet."""
+def table_glob(root: str | os.PathLike, name: str, run_id: str = "*", day: int | str = "*") -> Path:
+    """The absolute glob of table `name`'s partition files (of one run or day when given)."""
+    return Path(root).resolve() / partition_glob(name, run_id, day)
+
+
+def has_files(root: str | os.PathLike, name: str, run_id: str = "*", day: int | str = "*") -> bool:
+    """Whether table `name` has at least one partition file (of one run or day when given)."""
+    return next(Path(root).glob(partition_glob(name, run_id, day)), None) is not None
+
+
+def table_select(root: str | os.PathLike, name: str, relative: bool = False) -> str:
+    """A SELECT over table `name`'s files, or a typed empty SELECT when it has none yet.
+
+    `relative` names the files relative to the storage root (resolved via `file_search_path`).
+    """
     if has_files(root, name):
-        glob = sql_literal(str(table_glob(root, name)))
-        return f"SELECT * FROM read_parquet({glob}, hive_partitioning=false, union_by_name=true)"
-    cols = ", ".join(f'CAST(NULL AS {duck_type(f.type)}) AS "{f.name}"' for f in TABLES[name])
-    return f"SELECT {cols} WHERE false"
+        glob = partition_glob(name) if relative else str(table_glob(root, name))
+        return (
+            f"SELECT * FROM read_parquet({sql_literal(glob)}, "
+            "hive_partitioning=false, union_by_name=true)"
+        )
+    return f"SELECT {_typed_nulls(name)} WHERE false"
+
+
+def _typed_nulls(name: str) -> str:
+    return ", ".join(f'CAST(NULL AS {duck_type(f.type)}) AS "{f.name}"' for f in TABLES[name])
+
+
+def _failing_select(name: str, message: str) -> str:
+    """A SELECT with table `name`'s columns that raises `message` whenever it is read.
+
+    Every column and the filter call error(), so no projection or filter pushdown can answer a
+    query from it without raising (only schema queries such as DESCRIBE do).
+    """
+    fail = f"error({sql_literal(message)})"
+    cols = ", ".join(f'CAST({fail} AS {duck_type(f.type)}) AS "{f.name}"' for f in TABLES[name])
+    return f"SELECT {cols} FROM range(1) WHERE {fail} IS NULL"
+
+
+def tables_in(query: str) -> list[str]:
+    """The pool tables whose names appear in `query` (outside strings and comments)."""
+    text = strip_quoted(query)
+    return [name for name in TABLES if re.search(rf"\b{name}\b", text, re.IGNORECASE)]
+
+
+def damage_of(
+    root: str | os.PathLike, exc: BaseException, tables: Sequence[str] = ()
+) -> DamagedPartitionError | None:
+    """The damaged partition file behind DuckDB error `exc`, or None when it is not about one.
+
+    A file named in the message is checked; otherwise, for errors a scan can raise, the files of
+    `tables` are read until one fails (this is the error path only).
+    """
+    root = Path(root)
+    message = str(exc)
+    reason = message.splitlines()[0] if message else type(exc).__name__
+    m = _FILE_IN_MESSAGE.search(message)
+    if m:
+        path = Path(m.group(1))
+        path = path if path.is_absolute() else root / path
+        if Path(root).resolve() / "pool" not in path.resolve().parents:
+            return None
+        problem = _unreadable(path)
+        return DamagedPartitionError(path, reason) if problem else None
+    if not (isinstance(exc, _SCAN_ERRORS) or type(exc) is duckdb.Error):
+        return None
+    for name in tables:
+        for path in sorted(root.glob(partition_glob(name))):
+            problem = _unreadable(path)
+            if problem:
+                return DamagedPartitionError(path, problem)
+    return None
+
+
+def _unreadable(path: Path) -> str:
+    """Why the Parquet file at `path` cannot be read ("" when it reads, or is gone)."""
+    if not path.is_file():
+        return ""
+    try:
+        pq.ParquetFile(path).read()
+    except (OSError, pa.ArrowException) as e:
+        return str(e).splitlines()[0] if str(e) else type(e).__name__
+    return ""
 
 
 def create_views(
-    con: duckdb.DuckDBPyConnection, root: str | os.PathLike, temp: bool, only_in: str = ""
-) -> None:
-    """Create (or replace) one view per pool table on `con`.
+    con: duckdb.DuckDBPyConnection,
+    root: str | os.PathLike,
+    temp: bool,
+    only_in: str = "",
+    relative: bool = False,
+) -> dict[str, DamagedPartitionError]:
+    """Create (or replace) one view per pool table on `con`; the damaged tables, by name.
 
     With `only_in` (a query), only the tables it names: binding a view reads every file's schema.
+    A table with a damaged file gets a view that fails with that file's name when it is read, so
+    queries that do not touch it still run.
     """
     kind = "TEMP VIEW" if temp else "VIEW"
-    for name in TABLES:
-        if only_in and not re.search(rf"\b{name}\b", only_in, re.IGNORECASE):
-            continue
-        con.execute(f'CREATE OR REPLACE {kind} "{name}" AS {table_select(root, name)}')
+    damaged = {}
+    for name in tables_in(only_in) if only_in else TABLES:
+        try:
+            con.execute(
+                f'CREATE OR REPLACE {kind} "{name}" AS {table_select(root, name, relative)}'
+            )
+        except duckdb.Error as e:
+            err = damage_of(root, e, [name])
+            if err is None:
+                raise
+            damaged[name] = err
+            con.execute(f'CREATE OR REPLACE {kind} "{name}" AS {_failing_select(name, str(err))}')
+    return damaged
 
 
 def refresh_catalog(root: str | os.PathLike) -> Path:
     """Write `root/catalog.duckdb` with a view per table (atomically replacing the old file).
 
-    Views over globs see new days without a refresh; refresh after a table's first write.
+    Views over globs see new days without a refresh; refresh after a table's first write. The
+    views name their files relative to the storage root, so a copied storage folder reads its own
+    files: open it from that folder, or `SET file_search_path` to it.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -111,7 +279,8 @@ def refresh_catalog(root: str | os.PathLike) -> Path:
     try:
         con = duckdb.connect(str(tmp))
         try:
-            create_views(con, root, temp=False)
+            con.execute(f"SET file_search_path={sql_literal(str(root.resolve()))}")
+            create_views(con, root, temp=False, relative=True)
             con.execute("CHECKPOINT")
         finally:
             con.close()
@@ -131,54 +300,161 @@ def _inner_of_explain(query: str) -> str:
     return re.sub(r"^\s*EXPLAIN\s+(ANALY[SZ]E\s+)?", "", query, flags=re.IGNORECASE)
 
 
-def check_readonly(query: str) -> duckdb.Statement:
-    """The single read-only statement in `query`; raise ReadOnlyQueryError for anything else."""
+def check_readonly(query: str) -> str:
+    """The single read-only statement in `query`, as it will run; ReadOnlyQueryError otherwise.
+
+    Decided by DuckDB's own parser: the statement's type must be a read (SELECT, which includes
+    DESCRIBE, SHOW, SUMMARIZE and FROM-first queries; EXPLAIN of one; a listing PRAGMA). PIVOT
+    parses as a multi-statement, so it runs as the subquery of a SELECT, which only a query can be.
+    """
     statements = duckdb.extract_statements(query)
     if len(statements) != 1:
         raise ReadOnlyQueryError(f"vlmvac sql runs exactly one statement, got {len(statements)}")
     stmt = statements[0]
-    refuse = f"vlmvac sql is read-only: {stmt.type.name} statements are refused"
     kind = stmt.type
-    if kind == duckdb.StatementType.EXPLAIN:
+    if kind == _ST.SELECT:
+        return stmt.query
+    if kind == _ST.MULTI:
+        wrapped = f"SELECT * FROM (\n{stmt.query}\n)"
+        try:
+            inner = duckdb.extract_statements(wrapped)
+        except duckdb.ParserException:
+            inner = []
+        if len(inner) == 1 and inner[0].type in (_ST.SELECT, _ST.MULTI):
+            return wrapped
+        raise ReadOnlyQueryError("vlmvac sql is read-only: this multi-part statement is refused")
+    if kind == _ST.EXPLAIN:
         inner = duckdb.extract_statements(_inner_of_explain(stmt.query))
-        if len(inner) != 1 or inner[0].type != duckdb.StatementType.SELECT:
+        if len(inner) != 1 or inner[0].type != _ST.SELECT:
             raise ReadOnlyQueryError("vlmvac sql is read-only: EXPLAIN only of a SELECT")
-    elif kind == duckdb.StatementType.PRAGMA:
+        return stmt.query
+    if kind == _ST.PRAGMA:
         m = re.match(r"\s*PRAGMA\s+(\w+)", stmt.query, re.IGNORECASE)
         if not m or m.group(1).lower() not in _READ_PRAGMAS:
             raise ReadOnlyQueryError(
                 f"vlmvac sql is read-only: only PRAGMA {', '.join(sorted(_READ_PRAGMAS))}"
             )
-    elif kind != duckdb.StatementType.SELECT:
-        raise ReadOnlyQueryError(
-            refuse + " (use SELECT, WITH ... SELECT, EXPLAIN, DESCRIBE, SHOW or PRAGMA table_info)"
-        )
-    bad = _FORBIDDEN_RE.search(strip_quoted(stmt.query))
-    if bad:
-        raise ReadOnlyQueryError(f"vlmvac sql is read-only: {bad.group(1).upper()} is refused")
-    return stmt
+        return stmt.query
+    raise ReadOnlyQueryError(
+        f"vlmvac sql is read-only: {kind.name} statements are refused "
+        "(use SELECT, WITH ... SELECT, PIVOT, EXPLAIN, DESCRIBE, SHOW or PRAGMA table_info)"
+    )
 
 
-def query_readonly(root: str | os.PathLike, sql: str) -> tuple[list[str], list[tuple]]:
-    """Run ONE read-only statement against the pool tables; return (columns, rows).
+class _Stopper:
+    """Interrupts a connection on Ctrl-C (when used on the main thread) or after `timeout_s`.
+
+    The connection runs with external access disabled, which also turns off DuckDB's own check for
+    Python signals; so SIGINT reaches a watcher thread through a wakeup fd, and the watcher calls
+    `con.interrupt()`, again every 50 ms until the query returns (an interrupt that lands before
+    the query starts would otherwise be lost).
+    """
+
+    def __init__(self, con: duckdb.DuckDBPyConnection, timeout_s: float | None) -> None:
+        self.con = con
+        self.timeout_s = timeout_s
+        self.reason = ""
+        self._done = threading.Event()
+        self._sockets: tuple[socket.socket, socket.socket] | None = None
+        self._old_fd = -1
+        self._old_handler: object = None
+
+    def __enter__(self) -> _Stopper:
+        if threading.current_thread() is threading.main_thread():
+            r, w = socket.socketpair()
+            r.setblocking(False)
+            w.setblocking(False)
+            self._sockets = (r, w)
+            self._old_fd = signal.set_wakeup_fd(w.fileno())
+            self._old_handler = signal.signal(signal.SIGINT, self._on_sigint)
+        self._thread = threading.Thread(target=self._watch, name="vlmvac-sql-stopper", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._sockets is not None:
+            signal.signal(signal.SIGINT, self._old_handler)  # type: ignore[arg-type]
+            signal.set_wakeup_fd(self._old_fd)
+        self._done.set()
+        if self._sockets is not None:
+            with contextlib.suppress(OSError):
+                self._sockets[1].send(b"\0")  # wake the watcher
+        self._thread.join()
+        if self._sockets is not None:
+            for s in self._sockets:
+                s.close()
+
+    def _on_sigint(self, signum: int, frame: object) -> None:
+        self.reason = self.reason or "interrupted (Ctrl-C)"
+
+    def _watch(self) -> None:
+        deadline = time.monotonic() + self.timeout_s if self.timeout_s else None
+        while not self._done.is_set():
+            if deadline is not None and time.monotonic() >= deadline and not self.reason:
+                self.reason = f"timed out after {self.timeout_s:g} s (see --timeout)"
+            if self.reason:
+                self.con.interrupt()
+                wait: float | None = 0.05
+            else:
+                wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if self._sockets is None:
+                self._done.wait(wait)
+                continue
+            ready, _, _ = select.select([self._sockets[0]], [], [], wait)
+            if ready:
+                try:
+                    data = self._sockets[0].recv(64)
+                except OSError:
+                    data = b""
+                if int(signal.SIGINT) in data and not self._done.is_set():
+                    self.reason = self.reason or "interrupted (Ctrl-C)"
+
+
+def query_readonly(
+    root: str | os.PathLike,
+    sql: str,
+    limit: int | None = DEFAULT_LIMIT,
+    timeout_s: float | None = DEFAULT_TIMEOUT_S,
+    memory_limit: str = DEFAULT_MEMORY_LIMIT,
+) -> QueryResult:
+    """Run ONE read-only statement against the pool tables: at most `limit` rows (None: all).
 
     Uses a throwaway in-memory DuckDB with fresh views (so the catalog file is never locked),
-    file access limited to the pool directory and the configuration locked.
+    file access limited to the pool directory, `memory_limit`, and the configuration locked. Ctrl-C
+    or `timeout_s` stop it with QueryStopped; a damaged partition file it reads raises
+    DamagedPartitionError naming the file.
     """
-    stmt = check_readonly(sql)
-    pool_dir = Path(root).resolve() / "pool"
+    query = check_readonly(sql)
+    if limit is not None and limit < 1:
+        raise ValueError(f"limit must be >= 1 (or None for no cap), got {limit}")
+    root = check_storage(root)
+    pool_dir = root.resolve() / "pool"
     con = duckdb.connect(":memory:")
+    damaged: dict[str, DamagedPartitionError] = {}
     try:
-        con.execute(f"SET allowed_directories=[{sql_literal(str(pool_dir) + os.sep)}]")
-        con.execute("SET enable_external_access=false")
-        create_views(con, root, temp=True)
-        con.execute("SET lock_configuration=true")
-        rel = con.sql(stmt.query)
-        if rel is None:
-            return [], []
-        return list(rel.columns), rel.fetchall()
+        with _Stopper(con, timeout_s) as stopper:
+            try:
+                con.execute(f"SET allowed_directories=[{sql_literal(str(pool_dir) + os.sep)}]")
+                con.execute(f"SET memory_limit={sql_literal(memory_limit)}")
+                con.execute("SET enable_external_access=false")
+                damaged = create_views(con, root, temp=True)
+                con.execute("SET lock_configuration=true")
+                cur = con.execute(query)
+                rows = cur.fetchall() if limit is None else cur.fetchmany(limit + 1)
+                columns = [d[0] for d in cur.description or []]
+            except duckdb.Error as e:
+                if stopper.reason:
+                    raise QueryStopped(f"query stopped: {stopper.reason}") from None
+                known = next((d for d in damaged.values() if str(d) in str(e)), None)
+                err = known or damage_of(root, e, tables_in(query))
+                if err is not None:
+                    raise err from None
+                raise
     finally:
         con.close()
+    if limit is not None and len(rows) > limit:
+        return QueryResult(columns, rows[:limit], True)
+    return QueryResult(columns, rows, False)
 
 
 def _jsonable(v: object) -> object:
@@ -208,8 +484,13 @@ def _cell(v: object, max_width: int = 60) -> str:
     return text if len(text) <= max_width else text[: max_width - 3] + "..."
 
 
-def format_result(columns: Sequence[str], rows: Sequence[tuple], fmt: str = "table") -> str:
-    """Render a query result as aligned text ("table"), "csv" (with header) or "json"."""
+def format_result(
+    columns: Sequence[str], rows: Sequence[tuple], fmt: str = "table", truncated: bool = False
+) -> str:
+    """Render a query result as aligned text ("table"), "csv" (with header) or "json".
+
+    `truncated` (the row cap cut the result) is said in the table's last line.
+    """
     if fmt == "json":
         return json.dumps(
             [dict(zip(columns, map(_jsonable, r), strict=True)) for r in rows], indent=1
@@ -241,5 +522,6 @@ def format_result(columns: Sequence[str], rows: Sequence[tuple], fmt: str = "tab
 
     parts = [line(columns), "  ".join("-" * w for w in widths)]
     parts += [line(r) for r in cells]
-    parts.append(f"({len(rows)} row{'' if len(rows) == 1 else 's'})")
+    count = f"{len(rows)} row{'' if len(rows) == 1 else 's'}"
+    parts.append(f"({count} shown, {TRUNCATED_NOTE})" if truncated else f"({count})")
     return "\n".join(parts)

@@ -17,9 +17,14 @@ from . import catalog
 from .images import ImageStore
 from .schema import schema_for, to_table
 
-PART = "part-0.parquet"
+PART = catalog.PART
 _RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 _ORDER_OR_LIMIT = re.compile(r"\b(ORDER\s+BY|LIMIT)\b", re.IGNORECASE)
+# a WHERE that starts `run_id = ? [AND day = ?]` and goes on only with AND: its partitions are known
+_SCOPED_WHERE = re.compile(
+    r"\s*run_id\s*=\s*\?(?P<day>\s+AND\s+day\s*=\s*\?)?(?:\s+AND\s|\s*$)", re.IGNORECASE
+)
+_OR = re.compile(r"\bOR\b", re.IGNORECASE)
 
 
 def check_run_id(run_id: str) -> str:
@@ -46,6 +51,23 @@ def _fsync_dir(path: Path) -> None:
         pass  # some filesystems refuse fsync on directories
     finally:
         os.close(fd)
+
+
+def _scope(where: str, params: list | None) -> tuple[str, int | str]:
+    """The (run_id, day) globs a `Pool.read` WHERE confines its rows to ("*" where it does not).
+
+    Reading only those partitions keeps one run's damaged file out of another run's reads.
+    """
+    m = _SCOPED_WHERE.match(where)
+    if not m or not params or _OR.search(catalog.strip_quoted(where)):
+        return "*", "*"
+    run = params[0]
+    if not isinstance(run, str) or not _RUN_ID_RE.fullmatch(run):
+        return "*", "*"
+    day = params[1] if m.group("day") and len(params) > 1 else "*"
+    if isinstance(day, bool) or not (day == "*" or (isinstance(day, int) and day >= 0)):
+        day = "*"
+    return run, day
 
 
 def _with_keys(name: str, run_id: str, day: int, rows: list[dict] | pa.Table) -> pa.Table:
@@ -131,18 +153,25 @@ class Pool:
         with self._lock:
             return self._db.cursor()
 
-    def _run(self, query: str, params: list | None, views: bool) -> pa.Table | None:
+    def _run(
+        self, query: str, params: list | None, views: bool, tables: list[str]
+    ) -> pa.Table | None:
         for attempt in (0, 1):
             cur = self._cursor()
+            damaged: dict[str, catalog.DamagedPartitionError] = {}
             try:
                 if views:
-                    catalog.create_views(cur, self.root, temp=True, only_in=query)
+                    damaged = catalog.create_views(cur, self.root, temp=True, only_in=query)
                 rel = cur.sql(query, params=params) if params else cur.sql(query)
                 return None if rel is None else rel.to_arrow_table()
-            except duckdb.IOException:
-                # a partition removed between glob and open: retry once
-                if attempt:
-                    raise
+            except duckdb.Error as e:
+                if isinstance(e, duckdb.IOException) and not attempt:
+                    continue  # a partition removed between glob and open: retry once
+                known = next((d for d in damaged.values() if str(d) in str(e)), None)
+                err = known or catalog.damage_of(self.root, e, tables)
+                if err is not None:
+                    raise err from None
+                raise
             finally:
                 cur.close()
         return None
@@ -153,10 +182,11 @@ class Pool:
         Ordered by run, day and write order, unless `where` ends in its own ORDER BY or LIMIT.
         """
         schema = schema_for(table)
-        if not catalog.has_files(self.root, table):
-            return schema.empty_table()
-        glob = catalog.sql_literal(str(catalog.table_glob(self.root, table)))
         where = where.strip()
+        run, day = _scope(where, params)
+        if not catalog.has_files(self.root, table, run, day):
+            return schema.empty_table()
+        glob = catalog.sql_literal(str(catalog.table_glob(self.root, table, run, day)))
         own_order = _ORDER_OR_LIMIT.search(catalog.strip_quoted(where))
         query = (
             f"SELECT * EXCLUDE (file_row_number) FROM read_parquet({glob}, "
@@ -164,12 +194,12 @@ class Pool:
             + (f" WHERE {where}" if where else "")
             + ("" if own_order else " ORDER BY run_id, day, file_row_number")
         )
-        out = self._run(query, params, views=False)
+        out = self._run(query, params, views=False, tables=[table])
         return to_table(table, out) if out is not None else schema.empty_table()
 
     def sql(self, query: str, params: list | None = None) -> pa.Table:
         """Run a query against views named after the tables (meant for reads); an Arrow table."""
-        out = self._run(query, params, views=True)
+        out = self._run(query, params, views=True, tables=catalog.tables_in(query))
         return out if out is not None else pa.table({})
 
     def runs(self) -> list[str]:

@@ -1,0 +1,292 @@
+"""Faults and bad input (issue 11): each one gives a clear error or a recorded skip, never a silent
+wrong answer, a hang or a changed pool."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import duckdb
+import pytest
+from test_pool import sample_rows
+
+from flows.cli import main
+from vlmvac.pool import Pool, ReadOnlyQueryError, format_result, query_readonly, refresh_catalog
+from vlmvac.pool.catalog import DamagedPartitionError, QueryStopped, StorageError
+
+REPO = Path(__file__).resolve().parents[1]
+RUNAWAY = "SELECT count(*) FROM range(10000000000000) a"
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    """Every file under the storage root with the sha256 of its bytes."""
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture
+def storage(tmp_path: Path) -> Path:
+    """A storage root with two runs of frames, experiences and daily metrics."""
+    root = tmp_path / "storage"
+    pool = Pool(root)
+    for run in ("replay-s0", "naive-s0"):
+        for day in (1, 2):
+            for table, n in (("frames", 4), ("experiences", 3), ("daily_metrics", 1)):
+                pool.write_day(table, run, day, sample_rows(table, n, day, run))
+    return root
+
+
+# ---------------------------------------------------------------- vlmvac sql: read-only by parsing
+
+
+@pytest.mark.parametrize(
+    ("sql", "want"),
+    [
+        ("SELECT 1 AS load", [(1,)]),
+        ("SELECT $$COPY$$ AS attach", [("COPY",)]),
+        ("SELECT 'INSTALL' AS export, 2 AS checkpoint", [("INSTALL", 2)]),
+        ("PIVOT (SELECT 1 AS a, 2 AS b UNION ALL SELECT 3, 4) ON a USING sum(b)", [(2, 4)]),
+        (
+            "UNPIVOT (SELECT 1 AS a, 2 AS b) ON a, b INTO NAME k VALUE v ORDER BY k",
+            [("a", 1), ("b", 2)],
+        ),
+        ("FROM range(2)", [(0,), (1,)]),
+        ("SELECT count(*) FROM experiences WHERE item != 'load'", [(12,)]),
+    ],
+)
+def test_sql_allows_every_read_whatever_its_words(storage: Path, sql: str, want: list) -> None:
+    assert query_readonly(storage, sql)[1] == want
+
+
+@pytest.mark.parametrize(
+    "sql",
+    [
+        "COPY (SELECT 1) TO 'pool/x.csv'",
+        "COPY frames TO 'out.parquet'",
+        "CREATE TABLE x AS PIVOT (SELECT 1 AS a, 2 AS b) ON a USING sum(b)",
+        "CREATE TEMP TABLE x AS SELECT 1",
+        "CREATE MACRO m() AS 1",
+        "INSERT INTO frames SELECT * FROM frames",
+        "UPDATE frames SET room = 'x'",
+        "DELETE FROM frames",
+        "DROP VIEW frames",
+        "ALTER VIEW frames RENAME TO f",
+        "ATTACH 'x.duckdb'",
+        "DETACH memory",
+        "INSTALL httpfs",
+        "LOAD httpfs",
+        "EXPORT DATABASE 'dump'",
+        "IMPORT DATABASE 'dump'",
+        "SET threads = 1",
+        "RESET memory_limit",
+        "USE memory",
+        "CALL checkpoint()",
+        "CHECKPOINT",
+        "VACUUM",
+        "BEGIN",
+        "PREPARE p AS SELECT 1",
+        "EXECUTE p",
+        "PRAGMA enable_profiling",
+        "EXPLAIN ANALYZE COPY frames TO 'x.csv'",
+        "SELECT 1; COPY frames TO 'x.csv'",
+        "WITH a AS (SELECT 1) INSERT INTO frames SELECT * FROM a",
+    ],
+)
+def test_sql_refuses_every_write_and_escape(storage: Path, sql: str) -> None:
+    before = _snapshot(storage)
+    with pytest.raises(ReadOnlyQueryError, match="vlmvac sql"):
+        query_readonly(storage, sql)
+    assert _snapshot(storage) == before
+    assert not list(storage.parent.glob("*.csv")) and not (storage / "pool" / "x.csv").exists()
+
+
+def test_sql_row_cap_cuts_and_says_so(storage: Path, capsys: pytest.CaptureFixture) -> None:
+    res = query_readonly(storage, "SELECT * FROM range(25)", limit=10)
+    assert res.truncated and len(res.rows) == 10 and res.columns == ["range"]
+    assert not query_readonly(storage, "SELECT * FROM range(10)", limit=10).truncated
+    assert "row cap" in format_result(res.columns, res.rows, truncated=True).splitlines()[-1]
+    assert main(["sql", "SELECT * FROM range(20000)", "--storage", str(storage)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 + 10_000 + 1 and "10000 rows shown" in out[-1] and "row cap" in out[-1]
+    args = ["sql", "SELECT * FROM range(50)", "--storage", str(storage), "--limit", "5"]
+    assert main([*args, "--format", "csv"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.split() == ["range", "0", "1", "2", "3", "4"] and "row cap" in cap.err
+    assert main([*args, "--limit", "0", "--format", "csv"]) == 0  # 0: no cap
+    assert len(capsys.readouterr().out.split()) == 51
+
+
+def test_sql_memory_limit_is_set(storage: Path) -> None:
+    rows = query_readonly(storage, "SELECT current_setting('memory_limit')", memory_limit="100MB")
+    assert rows[1][0][0].endswith("MiB") and float(rows[1][0][0].split()[0]) < 100
+
+
+def test_sql_timeout_stops_a_runaway_query(storage: Path) -> None:
+    box: dict[str, BaseException] = {}
+
+    def run() -> None:
+        try:
+            query_readonly(storage, RUNAWAY, timeout_s=0.5)
+        except BaseException as e:  # noqa: BLE001 - the test inspects whatever came out
+            box["error"] = e
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(timeout=120)
+    assert not t.is_alive(), "the timeout did not stop the query"
+    assert isinstance(box.get("error"), QueryStopped) and "timed out" in str(box["error"])
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_sql_ctrl_c_stops_a_runaway_query(storage: Path) -> None:
+    # the child starts with SIGINT ignored until the query installs its own handler, so a signal
+    # sent early is lost rather than killing the interpreter; the loop keeps sending
+    script = (
+        "import sys\n"
+        "from flows.cli import main\n"
+        f"sys.exit(main(['sql', {RUNAWAY!r}, '--storage', {str(storage)!r}, '--timeout', '0']))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=_ignore_sigint,
+    )
+    try:
+        for _ in range(240):  # at most about 2 minutes
+            if proc.poll() is not None:
+                break
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.5)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, (out, err)
+    assert b"interrupted (Ctrl-C)" in err and b"Traceback" not in err
+
+
+# ---------------------------------------------------------------- storage that lies
+
+
+def test_a_stray_file_in_a_partition_is_not_counted(storage: Path) -> None:
+    part = storage / "pool" / "experiences" / "run_id=replay-s0" / "day=1" / "part-0.parquet"
+    q = "SELECT count(*) FROM experiences"
+    before = (query_readonly(storage, q)[1], Pool(storage).read("experiences").num_rows)
+    shutil.copy(part, part.with_name("part-0 (copy).parquet"))
+    shutil.copy(part, part.parent.parent / "stray.parquet")
+    (part.parent / "notes.parquet").write_text("not parquet at all")
+    pool = Pool(storage)
+    assert query_readonly(storage, q)[1] == before[0] == [(12,)]
+    assert pool.read("experiences").num_rows == before[1] == 12
+    assert pool.sql(q).column(0).to_pylist() == [12]
+    assert pool.read("experiences", "run_id = ? AND day = ?", ["replay-s0", 1]).num_rows == 3
+    metrics = storage / "pool" / "daily_metrics" / "run_id=naive-s0" / "day=2" / "part-0.parquet"
+    shutil.copy(metrics, metrics.with_name("part-0 (copy).parquet"))
+    from vlmvac.report import load_metrics
+
+    assert len(load_metrics(storage)) == 4  # Table I's rows: 2 runs x 2 days, the copy ignored
+
+
+def test_a_copied_storage_folder_reads_its_own_files(
+    storage: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    refresh_catalog(storage)
+    copy = tmp_path / "copy"
+    shutil.copytree(storage, copy)
+    Pool(copy).delete_day("experiences", "naive-s0", 2)  # the copy now differs: 9 rows, not 12
+    catalog_sql = duckdb.connect(str(copy / "catalog.duckdb"), read_only=True)
+    views = catalog_sql.execute("SELECT sql FROM duckdb_views() WHERE NOT internal").fetchall()
+    catalog_sql.close()
+    assert views and not any(str(storage.resolve()) in v for (v,) in views)
+    monkeypatch.chdir(copy)  # how the README says to open it: from inside the folder
+    con = duckdb.connect(str(copy / "catalog.duckdb"), read_only=True)
+    assert con.execute("SELECT count(*) FROM experiences").fetchall() == [(9,)]
+    con.close()
+    con = duckdb.connect(str(copy / "catalog.duckdb"), read_only=True)
+    con.execute(f"SET file_search_path='{storage}'")  # or pointed at a folder explicitly
+    assert con.execute("SELECT count(*) FROM experiences").fetchall() == [(12,)]
+    con.close()
+    assert query_readonly(copy, "SELECT count(*) FROM experiences")[1] == [(9,)]
+    assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
+
+
+@pytest.mark.parametrize("kind", ["missing", "file"])
+def test_a_storage_that_is_not_a_folder_is_one_clear_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture, kind: str
+) -> None:
+    bad = tmp_path / "typo"
+    if kind == "file":
+        bad.write_text("not a storage")
+    with pytest.raises(StorageError, match="storage .*typo"):
+        query_readonly(bad, "SELECT 1")
+    for argv in (["sql", "SELECT count(*) FROM frames"], ["report"]):
+        assert main([*argv, "--storage", str(bad)]) == 2
+        cap = capsys.readouterr()
+        assert cap.out == "" and len(cap.err.strip().splitlines()) == 1
+        assert str(bad) in cap.err and ("does not exist" in cap.err or "is a file" in cap.err)
+    assert bad.exists() == (kind == "file") and not (tmp_path / "typo" / "pool").exists()
+
+
+def _truncate(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def test_a_damaged_partition_names_itself_only_where_it_is_read(
+    storage: Path, capsys: pytest.CaptureFixture
+) -> None:
+    bad = storage / "pool" / "experiences" / "run_id=naive-s0" / "day=2" / "part-0.parquet"
+    _truncate(bad)
+    assert query_readonly(storage, "SELECT 42")[1] == [(42,)]
+    assert query_readonly(storage, "SELECT count(*) FROM frames")[1] == [(16,)]
+    assert ("experiences",) in query_readonly(storage, "SHOW TABLES")[1]
+    for q in (
+        "SELECT count(*) FROM experiences",
+        "SELECT item FROM experiences WHERE run_id = 'replay-s0'",
+    ):
+        with pytest.raises(DamagedPartitionError, match="run_id=naive-s0/day=2") as e:
+            query_readonly(storage, q)
+        assert "table experiences, run naive-s0, day 2" in str(e.value)
+    assert main(["sql", "SELECT count(*) FROM experiences", "--storage", str(storage)]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and "Traceback" not in err
+    pool = Pool(storage)
+    # the other run's reads (build-buffer reads by run) still work; the damaged run's say why
+    assert pool.read("experiences", "run_id = ? AND status = 'ok'", ["replay-s0"]).num_rows == 6
+    assert pool.read("experiences", "run_id = ? AND day = ?", ["naive-s0", 1]).num_rows == 3
+    with pytest.raises(DamagedPartitionError, match="naive-s0"):
+        pool.read("experiences", "run_id = ? AND day <= ?", ["naive-s0", 2])
+    with pytest.raises(DamagedPartitionError):
+        pool.read("experiences", "run_id = ? OR day = ?", ["replay-s0", 1])  # not confined
+    with pytest.raises(DamagedPartitionError):
+        pool.sql("SELECT count(*) FROM experiences")
+    assert pool.sql("SELECT count(*) AS n FROM frames").column("n").to_pylist() == [16]
+    refresh_catalog(storage)  # the nightly catalog refresh does not fail on it either
+    assert pool.read("daily_metrics").num_rows == 4
+
+
+def test_damage_inside_a_file_is_found_when_a_scan_fails(storage: Path) -> None:
+    bad = storage / "pool" / "frames" / "run_id=replay-s0" / "day=1" / "part-0.parquet"
+    data = bytearray(bad.read_bytes())
+    for i in range(4, len(data) // 2):  # data pages garbled, the footer intact
+        data[i] = 0xA5
+    bad.write_bytes(bytes(data))
+    with pytest.raises(DamagedPartitionError, match="run_id=replay-s0/day=1"):
+        query_readonly(storage, "SELECT max(room), sum(gate_score) FROM frames")
+    assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
