@@ -1,14 +1,19 @@
 """Frame sources: where a day's camera frames come from (the synthetic world by default).
 
-`--source` specs: `world`, `folder:PATH` (image files; subfolders are days in name order, or the
-folder is one day), `video:PATH[@K]` (every K-th frame, default 10; the whole video is one day),
+`--source` specs: `world`, `folder:PATH` (image files: a folder with images at the top is one
+day, else its subfolders are the days in natural name order, day2 before day10; hidden files and
+folders are ignored), `video:PATH[@K]` (every K-th frame, default 10; the whole video is one day),
 `rosbag:PATH[#TOPIC][@K]` (a ROS 1/2 bag's camera topic, every K-th message, default 1; a bag is
 one day, a folder of bags is one day per bag in name order).
-Unreadable files are skipped and reported in `DayFrames.skipped`, never fatal.
+Unreadable files (and anything not a regular file, and images too big to decode) are skipped and
+reported in `DayFrames.skipped`, never fatal; a source that cannot give frames at all (a missing
+or empty folder, a bad spec) raises FrameSourceError.
 """
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -18,6 +23,34 @@ import numpy as np
 from vlmvac.types import Frame
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
+
+
+class FrameSourceError(ValueError):
+    """A frame source that cannot give frames: a bad spec, or a missing, empty or odd path."""
+
+
+def natural_key(name: str) -> tuple:
+    """A sort key that orders digit runs by value: day2 before day10."""
+    parts = re.split(r"(\d+)", name)
+    return (*(int(t) if i % 2 else t.lower() for i, t in enumerate(parts)), name)
+
+
+def _listing(folder: Path) -> list[os.DirEntry]:
+    """The visible entries of `folder` (no dot-files or dot-folders), in natural name order."""
+    try:
+        with os.scandir(folder) as it:
+            entries = [e for e in it if not e.name.startswith(".")]
+    except OSError as e:
+        raise FrameSourceError(f"cannot list frame folder {folder}: {e.strerror or e}") from e
+    return sorted(entries, key=lambda e: natural_key(e.name))
+
+
+def _is_image_name(entry: os.DirEntry) -> bool:
+    return Path(entry.name).suffix.lower() in IMAGE_SUFFIXES and not entry.is_dir()
+
+
+def _holds_images(folder: Path) -> bool:
+    return any(_is_image_name(e) for e in _listing(folder))
 
 
 @dataclass
@@ -55,7 +88,7 @@ class WorldSource:
 
 @dataclass
 class FolderSource:
-    """A folder of jpg/png frames: each subfolder is a day (in name order), or the folder is day 1."""
+    """A folder of jpg/png frames: images at the top make it day 1, else each subfolder is a day."""
 
     root: Path
     has_truth: bool = False
@@ -64,24 +97,56 @@ class FolderSource:
     def spec(self) -> str:
         return f"folder:{self.root}"
 
+    def check(self) -> None:
+        """Raise FrameSourceError unless the root is an existing folder."""
+        if not self.root.exists():
+            raise FrameSourceError(f"frame folder {self.root} does not exist")
+        if not self.root.is_dir():
+            raise FrameSourceError(
+                f"{self.root} is a file, not a folder: folder:PATH needs a folder of images "
+                "(or one subfolder of images per day)"
+            )
+
     def day_dirs(self) -> list[Path]:
         """The folders that hold each day's frames, day 1 first."""
-        if not self.root.is_dir():
-            raise FileNotFoundError(f"frame folder {self.root} does not exist")
-        subs = sorted(p for p in self.root.iterdir() if p.is_dir())
-        return subs or [self.root]
+        self.check()
+        entries = _listing(self.root)
+        subs = [Path(e.path) for e in entries if e.is_dir()]
+        if any(_is_image_name(e) for e in entries):
+            nested = [p.name for p in subs if _holds_images(p)]
+            if nested:
+                raise FrameSourceError(
+                    f"frame folder {self.root} has images at the top and in subfolders "
+                    f"({', '.join(nested[:3])}{', ...' if len(nested) > 3 else ''}): put the top "
+                    "images in a day folder of their own, or move the subfolders out"
+                )
+            return [self.root]
+        if not subs:
+            raise FrameSourceError(
+                f"frame folder {self.root} holds no image files ({', '.join(IMAGE_SUFFIXES)}) "
+                "and no day subfolders"
+            )
+        return subs
 
     def load_day(self, day: int) -> DayFrames:
         from vlmvac.pool.images import CorruptImageError, decode_image_file
 
         dirs = self.day_dirs()
         if not 1 <= day <= len(dirs):
-            raise ValueError(f"{self.spec} holds {len(dirs)} day(s); there is no day {day}")
+            raise FrameSourceError(f"{self.spec} holds {len(dirs)} day(s); there is no day {day}")
+        files = [e for e in _listing(dirs[day - 1]) if _is_image_name(e)]
+        if not files:
+            raise FrameSourceError(
+                f"day {day} folder {dirs[day - 1]} holds no image files "
+                f"({', '.join(IMAGE_SUFFIXES)}): add its frames or remove the folder"
+            )
         out = DayFrames([])
-        for path in sorted(
-            p for p in dirs[day - 1].iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
-        ):
+        for entry in files:
+            path = Path(entry.path)
             name = path.relative_to(self.root).as_posix()
+            if not entry.is_file():  # a FIFO, socket or device: opening it could block
+                out.skipped.append((name, "not a regular file (a FIFO, device or socket)"))
+                continue
             try:
                 image = decode_image_file(path)
             except CorruptImageError as e:
@@ -140,14 +205,18 @@ def make_source(
     kind, _, arg = spec.partition(":")
     if kind == "world":
         return WorldSource(seed, frames_per_day, image_size)
-    if kind == "folder" and arg:
-        return FolderSource(Path(arg))
+    if kind in ("folder", "video", "rosbag") and not arg:
+        raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
+    if kind == "folder":
+        src = FolderSource(Path(arg))
+        src.check()
+        return src
     if kind == "video" and arg:
         path, _, every = arg.rpartition("@") if "@" in arg else (arg, "", "")
         return VideoSource(Path(path), int(every) if every else 10)
     if kind == "rosbag" and arg:
         return RosbagSource.from_arg(arg)
-    raise ValueError(
+    raise FrameSourceError(
         f"unknown frame source {spec!r}; "
         "use world, folder:PATH, video:PATH[@K] or rosbag:PATH[#TOPIC][@K]"
     )
