@@ -23,7 +23,17 @@ from test_pool import sample_rows
 
 from flows.cli import main
 from vlmvac.frames import FrameSourceError, make_source
-from vlmvac.pool import Pool, ReadOnlyQueryError, format_result, query_readonly, refresh_catalog
+from vlmvac.pool import (
+    ImageStore,
+    Pool,
+    ReadOnlyQueryError,
+    format_result,
+    image_sha,
+    query_readonly,
+    refresh_catalog,
+)
+from vlmvac.pool import images as images_mod
+from vlmvac.pool import store as store_mod
 from vlmvac.pool.catalog import DamagedPartitionError, QueryStopped, StorageError
 from vlmvac.pool.images import (
     CorruptImageError,
@@ -31,6 +41,10 @@ from vlmvac.pool.images import (
     decode_image_file,
     image_header_size,
 )
+from vlmvac.teacher import AnswerParseError, SimulatedGrounder, parse_answer
+from vlmvac.teacher.base import TeacherReply
+from vlmvac.teacher.query import query_frames
+from vlmvac.types import Frame
 
 REPO = Path(__file__).resolve().parents[1]
 RUNAWAY = "SELECT count(*) FROM range(10000000000000) a"
@@ -420,3 +434,76 @@ def test_a_huge_image_is_skipped_from_its_header_without_decoding(
     for ext in (".png", ".jpg", ".bmp", ".webp"):
         assert image_header_size(cv2.imencode(ext, img)[1].tobytes()) == (53, 37), ext
     assert decode_image_file(tmp_path / "a.png").shape == (12, 16, 3)
+
+
+# ---------------------------------------------------------------- teacher replies
+
+
+@pytest.mark.parametrize(
+    ("reply", "why"),
+    [
+        ("nail, avoid, 1, " + "wooden floor " * 160_000, "over the 4000-character limit"),
+        ("x" * 2_000_000, "over the 4000-character limit"),
+        ("nail, avoid, 1, " + "very " * 60 + "wooden floor", "floor description is"),
+        ("nail" + "s" * 80 + ", avoid, 1, wooden floor", "item is"),
+    ],
+)
+def test_an_oversized_reply_is_a_parse_error_with_the_reason(reply: str, why: str) -> None:
+    with pytest.raises(AnswerParseError) as e:
+        parse_answer(reply)
+    assert why in e.value.message and len(str(e.value)) < 400
+
+
+def test_an_oversized_reply_is_recorded_as_parse_error_not_ok() -> None:
+    class Chatty:
+        name = "chatty"
+
+        def ask(self, frame: Frame) -> TeacherReply:
+            return TeacherReply("nail, avoid, 1, " + "wooden floor " * 160_000, 0.1)
+
+    frame = Frame("f1", np.zeros((8, 8, 3), np.uint8), 1)
+    [res] = query_frames([frame], Chatty(), SimulatedGrounder(), concurrency=1)
+    assert res.status == "parse_error" and res.label is None and "limit" in res.error
+    assert parse_answer("nail, avoid, 1, " + "wooden floor").floor == "wooden floor"  # still fine
+
+
+# ---------------------------------------------------------------- temp files
+
+
+def test_two_writers_of_one_partition_never_share_a_temp_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pool = Pool(tmp_path)
+    temps: list[str] = []
+    lock = threading.Lock()
+    real_replace = os.replace
+
+    def spy(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+        with lock:
+            temps.append(str(src))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(store_mod.os, "replace", spy)
+    monkeypatch.setattr(images_mod.os, "replace", spy)
+    image = np.full((8, 8, 3), 7, np.uint8)
+    barrier = threading.Barrier(2)
+
+    def writer(i: int) -> None:
+        barrier.wait()
+        for _ in range(20):
+            pool.write_day("experiences", "replay-s0", 1, sample_rows("experiences", 2 + i, 1))
+            ImageStore(tmp_path).put(image)
+
+    threads = [threading.Thread(target=writer, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not any(t.is_alive() for t in threads)
+    parts = [t for t in temps if "part-0" in t]
+    assert len(parts) == 40 and len(set(parts)) == 40
+    assert len(set(temps)) == len(temps)
+    assert pool.read("experiences").num_rows in (2, 3)  # one whole write won, none torn
+    assert ImageStore(tmp_path).get(image_sha(image)).shape == (8, 8, 3)
+    leftovers = [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
+    assert leftovers == []

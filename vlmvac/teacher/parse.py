@@ -52,6 +52,11 @@ _QUOTES = "\"'`“”‘’«»"
 _SENTENCE_END = re.compile(r"[.!?](\s+|$)")
 _MAX_ITEM_WORDS = 6
 _MAX_COUNT = 99
+# A reply is one short line, perhaps with a preamble; anything far longer is not an answer, and
+# its fields must not reach the pool as labels.
+MAX_REPLY_CHARS = 4000
+MAX_ITEM_CHARS = 60
+MAX_FLOOR_CHARS = 100
 
 
 @dataclass(frozen=True)
@@ -85,6 +90,10 @@ def parse_answer(text: str) -> ParsedAnswer:
     """Parse one answer; raise `AnswerParseError` saying what is wrong when it can't be read."""
     if not isinstance(text, str) or not text.strip():
         raise AnswerParseError("empty answer", text if isinstance(text, str) else repr(text))
+    if len(text) > MAX_REPLY_CHARS:
+        raise AnswerParseError(
+            f"reply is {len(text)} characters, over the {MAX_REPLY_CHARS}-character limit", text
+        )
     lines = [ln for ln in (_clean_line(x) for x in text.splitlines()) if ln]
     first_error: AnswerParseError | None = None
     for line in lines:
@@ -143,10 +152,20 @@ def _parse_line(line: str) -> ParsedAnswer:
         raise AnswerParseError("empty item", line)
     if len(item.split()) > _MAX_ITEM_WORDS:
         raise AnswerParseError(f"item looks like a sentence, not a name: {item!r}", line)
+    if len(item) > MAX_ITEM_CHARS:
+        raise AnswerParseError(
+            f"item is {len(item)} characters, over the {MAX_ITEM_CHARS}-character limit", line
+        )
     count = _count(parts[idx + 1], line)
     floor = _floor(", ".join(parts[idx + 2 :]))
     if not floor:
         raise AnswerParseError("empty floor description", line)
+    if len(floor) > MAX_FLOOR_CHARS:
+        raise AnswerParseError(
+            f"floor description is {len(floor)} characters, over the {MAX_FLOOR_CHARS}-character "
+            "limit",
+            line,
+        )
     return ParsedAnswer(normalise_item(item), _action(parts[idx]) or "", count, floor)
 
 
