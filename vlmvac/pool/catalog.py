@@ -373,7 +373,8 @@ class _Stopper:
 
     def __exit__(self, *exc: object) -> None:
         if self._sockets is not None:
-            signal.signal(signal.SIGINT, self._old_handler)  # type: ignore[arg-type]
+            old = self._old_handler if self._old_handler is not None else signal.SIG_DFL
+            signal.signal(signal.SIGINT, old)  # type: ignore[arg-type]
             signal.set_wakeup_fd(self._old_fd)
         self._done.set()
         if self._sockets is not None:
