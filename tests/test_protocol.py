@@ -204,3 +204,11 @@ def test_gate_sends_most_frames_of_an_unseen_floor_to_the_teacher(tmp_path, gray
     # ...while the floor it knows keeps the confidence-only share
     assert query_share(seen, ood_gate=True) <= query_share(seen, ood_gate=False) + 0.1
     assert query_share(seen, ood_gate=True) <= 0.5
+
+
+def test_protocol_names_are_checked_when_the_config_is_made():
+    for bad in ({"ood_gate": "sometimes"}, {"base": "coco"}, {"device": "tpu"}):
+        with pytest.raises(ValueError, match="choose from"):
+            RunConfig(**bad)
+    with pytest.raises(ValueError, match="runs on the CPU"):
+        RunConfig(device="cuda")

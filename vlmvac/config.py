@@ -85,6 +85,8 @@ class RunConfig:
                 raise ValueError(
                     f"unknown {name} {getattr(self, name)!r}; choose from {', '.join(choices)}"
                 )
+        if self.device == "cuda" and self.student == "builtin":
+            raise ValueError("the built-in student runs on the CPU; --device cuda is for yolov8n")
         self.storage = Path(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
