@@ -87,7 +87,8 @@ def main(argv: list[str] | None = None) -> dict:
     prf = evaluate(dets, labels, conf=0.9)
     prf50 = evaluate(dets, labels, conf=0.5)
     scores, correct = box_correctness(dets, labels, min_score=0.05)
-    other_dets = student.predict([f.image for f in other])
+    other_dets, other_ood = student.detect([f.image for f in other])
+    other_conf = np.array([d.max_score for d in other_dets])
     other_prf = evaluate(other_dets, [f.truth for f in other], conf=0.9)
     fps = inference_speed(student, [f.image for f in test] * 2)
 
@@ -108,7 +109,9 @@ def main(argv: list[str] | None = None) -> dict:
         "other_room": args.other_room,
         "other_room_f1": round(other_prf.f1, 4),
         "other_room_precision": round(other_prf.precision, 4),
+        # the paper's gate (confidence alone) and ours (confidence x familiarity, --ood-gate)
         "other_room_query_rate": gate_stats(other_dets, [f.truth for f in other])["query_rate"],
+        "other_room_gate_query_rate": round(float((other_conf * other_ood < 0.9).mean()), 4),
         "n_params": student.n_params,
         "image_size": args.image_size,
         "input_size": student.input_size,
