@@ -9,6 +9,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from vlmvac.embed import l2_normalise
+
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
@@ -19,12 +21,6 @@ class ImageFeatures(Protocol):
     name: str
 
     def extract(self, images: list[np.ndarray]) -> np.ndarray: ...
-
-
-def l2_normalise(x: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (all-zero rows stay zero), as float32."""
-    x = np.asarray(x, np.float32)
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:

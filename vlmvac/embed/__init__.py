@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
+from vlmvac.cache import JsonCache, json_key
+from vlmvac.types import Label
 
 
 class Embedder(Protocol):
@@ -22,7 +24,7 @@ class Embedder(Protocol):
 
 def answer_text(item: str, action: str, count: int, floor: str) -> str:
     """One answer as a line (item, action, count, floor): what `make_embedder().embed` takes."""
-    return f"{item}, {action}, {count}, {floor}"
+    return Label(item, action, count, floor).text()
 
 
 # What is clustered (see AnswerEmbedder): the floor, said in a carrier sentence, weighs this much
@@ -55,7 +57,8 @@ def cluster_fields(item: str, floor: str) -> tuple[str, str]:
     return singular(item), FLOOR_CARRIER.format(floor)
 
 
-def _normalise(x: np.ndarray) -> np.ndarray:
+def l2_normalise(x: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (all-zero rows stay zero), as float32."""
     x = np.asarray(x, np.float32)
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
@@ -91,7 +94,7 @@ class MiniLMEmbedder:
         vecs = self.model.encode(
             list(texts), batch_size=self.batch_size, convert_to_numpy=True, show_progress_bar=False
         )
-        return _normalise(vecs)
+        return l2_normalise(vecs)
 
 
 class TfidfEmbedder:
@@ -111,7 +114,7 @@ class TfidfEmbedder:
         if not texts:
             return np.zeros((0, self.dim), np.float32)
         x = self.vectorizer.transform([t.lower() for t in texts]).toarray()
-        return _normalise(np.log1p(x))
+        return l2_normalise(np.log1p(x))
 
 
 class OpenAIEmbedder:
@@ -140,6 +143,7 @@ class OpenAIEmbedder:
         self.model = model
         self.client = openai.OpenAI(api_key=key, base_url=base_url, max_retries=max_retries)
         self.cache_dir = Path(cache_dir) if cache_dir else None
+        self.cache = JsonCache(self.cache_dir) if self.cache_dir else None
         self.batch_size = batch_size
         self.dim = 0
         self.requests = 0
@@ -147,22 +151,12 @@ class OpenAIEmbedder:
     def __repr__(self) -> str:
         return f"OpenAIEmbedder(model={self.model!r}, cache_dir={str(self.cache_dir)!r})"
 
-    def _path(self, text: str) -> Path | None:
-        if self.cache_dir is None:
-            return None
-        import hashlib
-
-        key = hashlib.sha256(json.dumps([self.model, text]).encode()).hexdigest()
-        return self.cache_dir / key[:2] / f"{key}.json"
-
     def embed(self, texts: list[str]) -> np.ndarray:
-        from vlmvac.pool.images import atomic_write_bytes
-
         found: dict[str, list[float]] = {}
         for t in dict.fromkeys(texts):
-            p = self._path(t)
-            if p is not None and p.exists():
-                found[t] = json.loads(p.read_text())
+            hit = self.cache.get(json_key(self.model, t)) if self.cache is not None else None
+            if hit is not None:
+                found[t] = hit
         todo = [t for t in dict.fromkeys(texts) if t not in found]
         for i in range(0, len(todo), self.batch_size):
             batch = todo[i : i + self.batch_size]
@@ -170,12 +164,11 @@ class OpenAIEmbedder:
             self.requests += 1
             for t, item in zip(batch, sorted(resp.data, key=lambda d: d.index)):
                 found[t] = list(item.embedding)
-                p = self._path(t)
-                if p is not None:
-                    atomic_write_bytes(p, json.dumps(found[t]).encode())
+                if self.cache is not None:
+                    self.cache.put(json_key(self.model, t), found[t])
         if not texts:
             return np.zeros((0, self.dim), np.float32)
-        out = _normalise(np.asarray([found[t] for t in texts], np.float32))
+        out = l2_normalise(np.asarray([found[t] for t in texts], np.float32))
         self.dim = out.shape[1]
         return out
 
@@ -230,7 +223,7 @@ class AnswerEmbedder:
                 for t, f in zip(texts, fields)
             ]
         )
-        return _normalise(out)
+        return l2_normalise(out)
 
 
 _CACHE: dict[tuple, Embedder] = {}

@@ -6,11 +6,12 @@ import hashlib
 import os
 import stat
 import struct
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from vlmvac.cache import atomic_write_bytes
 
 MAX_IMAGE_PIXELS = 40_000_000  # 40 MP: an 8K frame is 33 MP; decoded RGB is 3 bytes a pixel
 MAX_IMAGE_BYTES = 256 * 2**20
@@ -142,21 +143,6 @@ def decode_image_file(path: str | os.PathLike, max_pixels: int = MAX_IMAGE_PIXEL
     except OSError as e:
         raise CorruptImageError(path, f"unreadable: {e.strerror or e}") from e
     return decode_image_bytes(data, path, max_pixels)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temp file in the same dir, fsync and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class ImageStore:

@@ -3,63 +3,42 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
-import logging
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
-from vlmvac.pool.images import atomic_write_bytes, image_sha
+from vlmvac.cache import JsonCache, json_key
+from vlmvac.pool.images import image_sha
 from vlmvac.teacher.base import Teacher, TeacherReply
 from vlmvac.teacher.prompt import PROMPT_VERSION
 from vlmvac.types import Frame
 
-log = logging.getLogger(__name__)
-
 
 def cache_key(image: np.ndarray, prompt_version: str, model: str) -> str:
     """The cache key of one question: a hex digest of (image sha256, prompt version, model)."""
-    text = json.dumps([image_sha(image), prompt_version, model])
-    return hashlib.sha256(text.encode()).hexdigest()
+    return json_key(image_sha(image), prompt_version, model)
 
 
-class ReplyCache:
-    """One JSON file per key under `root` (`root/ab/abcdef....json`), written atomically."""
-
-    def __init__(self, root: Path | str):
-        self.root = Path(root)
+class ReplyCache(JsonCache):
+    """Teacher replies, one JSON file per key under `root` (`root/ab/abcdef....json`)."""
 
     def __repr__(self) -> str:
         return f"ReplyCache({str(self.root)!r})"
 
-    def path(self, key: str) -> Path:
-        """The file that holds `key`."""
-        if not key or not all(c in "0123456789abcdef" for c in key):
-            raise ValueError(f"cache keys are lower-case hex digests, got {key!r}")
-        return self.root / key[:2] / f"{key}.json"
-
     def get(self, key: str) -> TeacherReply | None:
         """The stored reply, or None when absent or unreadable (a corrupt file is a miss)."""
-        p = self.path(key)
-        try:
-            data = json.loads(p.read_text())
-            names = {f.name for f in dataclasses.fields(TeacherReply)}
-            return TeacherReply(**{k: v for k, v in data.items() if k in names})
-        except FileNotFoundError:
+        data = super().get(key)
+        if not isinstance(data, dict):
             return None
-        except (OSError, ValueError, TypeError) as e:
-            log.warning("ignoring unreadable cache entry %s: %s", p, e)
+        names = {f.name for f in dataclasses.fields(TeacherReply)}
+        try:
+            return TeacherReply(**{k: v for k, v in data.items() if k in names})
+        except TypeError:  # a required field is missing
             return None
 
     def put(self, key: str, reply: TeacherReply) -> None:
         """Store `reply` (temp file + os.replace, so readers never see half a file)."""
-        data = json.dumps(dataclasses.asdict(replace(reply, cached=False)), ensure_ascii=False)
-        atomic_write_bytes(self.path(key), data.encode("utf-8"))
-
-    def __len__(self) -> int:
-        return sum(1 for _ in self.root.glob("*/*.json"))
+        super().put(key, dataclasses.asdict(replace(reply, cached=False)))
 
 
 class CachedTeacher:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from vlmvac.types import Label
+
 NONE_ITEM = "NONE"
 _NONE_WORDS = {
     "none",
@@ -70,7 +72,7 @@ class ParsedAnswer:
 
     def text(self) -> str:
         """Back to the paper's one-line format."""
-        return f"{self.item}, {self.action}, {self.count}, {self.floor}"
+        return Label(self.item, self.action, self.count, self.floor).text()
 
 
 class AnswerParseError(ValueError):
