@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from vlmvac.types import Frame
+from vlmvac.types import Frame, Label
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 
@@ -62,7 +62,10 @@ class DayFrames:
 
 
 class FrameSource(Protocol):
-    """Yields the frames of one operating day."""
+    """Yields the frames of one operating day.
+
+    A source whose frames carry ground truth (`has_truth`) also has `truth(frame_id)`.
+    """
 
     spec: str
     has_truth: bool
@@ -79,11 +82,23 @@ class WorldSource:
     image_size: int = 128
     spec: str = "world"
     has_truth: bool = True
+    usage = "world"
 
     def load_day(self, day: int) -> DayFrames:
         from vlmvac.world import make_day
 
         return DayFrames(make_day(self.seed, day, self.frames_per_day, self.image_size))
+
+    def truth(self, frame_id: str) -> Label | None:
+        """The ground truth of one of this world's day frames."""
+        from vlmvac.world import day_frame
+
+        return day_frame(self.seed, frame_id, self.frames_per_day, self.image_size).truth
+
+    @classmethod
+    def from_arg(cls, arg: str, seed: int, frames_per_day: int | None, image_size: int):
+        """`world` takes no argument."""
+        return cls(seed, frames_per_day, image_size)
 
 
 @dataclass
@@ -92,6 +107,7 @@ class FolderSource:
 
     root: Path
     has_truth: bool = False
+    usage = "folder:PATH"
 
     @property
     def spec(self) -> str:
@@ -106,6 +122,11 @@ class FolderSource:
                 f"{self.root} is a file, not a folder: folder:PATH needs a folder of images "
                 "(or one subfolder of images per day)"
             )
+
+    @classmethod
+    def from_arg(cls, arg: str, *_) -> FolderSource:
+        """The part after `folder:`: the folder."""
+        return cls(Path(arg))
 
     def day_dirs(self) -> list[Path]:
         """The folders that hold each day's frames, day 1 first."""
@@ -163,10 +184,17 @@ class VideoSource:
     path: Path
     every: int = 10
     has_truth: bool = False
+    usage = "video:PATH[@K]"
 
     @property
     def spec(self) -> str:
         return f"video:{self.path}@{self.every}"
+
+    @classmethod
+    def from_arg(cls, arg: str, *_) -> VideoSource:
+        """The part after `video:`: `PATH[@K]`."""
+        path, _, every = arg.rpartition("@") if "@" in arg else (arg, "", "")
+        return cls(Path(path), int(every) if every else 10)
 
     def load_day(self, day: int) -> DayFrames:
         import cv2
@@ -198,28 +226,30 @@ class VideoSource:
         return out
 
 
+def parse_source(
+    spec: str, seed: int = 0, frames_per_day: int | None = None, image_size: int = 128
+) -> FrameSource:
+    """The source a spec names, without looking at the disk; FrameSourceError for a bad spec."""
+    kind, _, arg = spec.partition(":")
+    cls = SOURCES.get(kind)
+    if cls is None:
+        usages = [c.usage for c in SOURCES.values()]
+        raise FrameSourceError(
+            f"unknown frame source {spec!r}; use {', '.join(usages[:-1])} or {usages[-1]}"
+        )
+    if kind != "world" and not arg:
+        raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
+    return cls.from_arg(arg, seed, frames_per_day, image_size)
+
+
 def make_source(
     spec: str, seed: int = 0, frames_per_day: int | None = None, image_size: int = 128
 ) -> FrameSource:
     """A frame source from its spec: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`."""
-    kind, _, arg = spec.partition(":")
-    if kind == "world":
-        return WorldSource(seed, frames_per_day, image_size)
-    if kind in ("folder", "video", "rosbag") and not arg:
-        raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
-    if kind == "folder":
-        src = FolderSource(Path(arg))
-        src.check()
-        return src
-    if kind == "video" and arg:
-        path, _, every = arg.rpartition("@") if "@" in arg else (arg, "", "")
-        return VideoSource(Path(path), int(every) if every else 10)
-    if kind == "rosbag" and arg:
-        return RosbagSource.from_arg(arg)
-    raise FrameSourceError(
-        f"unknown frame source {spec!r}; "
-        "use world, folder:PATH, video:PATH[@K] or rosbag:PATH[#TOPIC][@K]"
-    )
+    src = parse_source(spec, seed, frames_per_day, image_size)
+    if isinstance(src, FolderSource):
+        src.check()  # a folder that is not there is an error now, not on the first day
+    return src
 
 
 # --- ROS bags -------------------------------------------------------------------------------
@@ -282,6 +312,7 @@ class RosbagSource:
     topic: str | None = None
     every: int = 1
     has_truth: bool = False
+    usage = "rosbag:PATH[#TOPIC][@K]"
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -289,7 +320,7 @@ class RosbagSource:
             raise ValueError(f"rosbag sampling step must be >= 1, got {self.every}")
 
     @classmethod
-    def from_arg(cls, arg: str) -> RosbagSource:
+    def from_arg(cls, arg: str, *_) -> RosbagSource:
         """Parse the part after `rosbag:`: `PATH[#TOPIC][@K]`."""
         head, at, every = arg.rpartition("@")
         if not (at and every.isdigit()):
@@ -401,3 +432,12 @@ class RosbagSource:
                     )
                 return name
         raise ValueError(f"rosbag {bag} has no topic {self.topic}; image topics: {listing}")
+
+
+# The frame sources by spec prefix (`kind:ARG`): each parses its ARG in `from_arg`.
+SOURCES: dict[str, Any] = {
+    "world": WorldSource,
+    "folder": FolderSource,
+    "video": VideoSource,
+    "rosbag": RosbagSource,
+}

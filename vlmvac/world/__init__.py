@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from vlmvac.types import Frame
 from vlmvac.world.floors import ROOMS
 from vlmvac.world.items import ACTION, CATEGORIES
@@ -24,6 +26,7 @@ __all__ = [
     "ROOMS",
     "ROOM_ITEMS",
     "day_counts",
+    "day_frame",
     "day_plan",
     "make_day",
     "make_frames",
@@ -38,12 +41,28 @@ def make_day(
     seed: int, day: int, frames_per_day: int | None = None, image_size: int = 128
 ) -> list[Frame]:
     """All frames of one operating day (1-based), with ground truth, in schedule order."""
+    plan = day_plan(seed, day, frames_per_day)
+    return [_day_frame(seed, day, i, category, image_size) for i, category in enumerate(plan)]
+
+
+def day_frame(
+    seed: int, frame_id: str, frames_per_day: int | None = None, image_size: int = 128
+) -> Frame:
+    """The frame of `make_day` named `frame_id`, drawn again on its own."""
+    m = _DAY_FRAME_ID.fullmatch(frame_id)
+    if m is None or int(m["seed"]) != seed:
+        raise ValueError(f"{frame_id!r} is not a day frame of world seed {seed}")
+    day, index = int(m["day"]), int(m["index"])
+    return _day_frame(seed, day, index, day_plan(seed, day, frames_per_day)[index], image_size)
+
+
+_DAY_FRAME_ID = re.compile(r"w(?P<seed>\d+)-d(?P<day>\d+)-(?P<index>\d+)")
+
+
+def _day_frame(seed: int, day: int, index: int, category: str, image_size: int) -> Frame:
     room = room_for_day(day)
-    frames = []
-    for i, category in enumerate(day_plan(seed, day, frames_per_day)):
-        image, truth = render_frame(frame_rng(seed, day, i), room, category, image_size)
-        frames.append(Frame(f"w{seed}-d{day}-{i:04d}", image, day, room, truth))
-    return frames
+    image, truth = render_frame(frame_rng(seed, day, index), room, category, image_size)
+    return Frame(f"w{seed}-d{day}-{index:04d}", image, day, room, truth)
 
 
 def make_frames(
