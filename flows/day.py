@@ -10,57 +10,57 @@ from concurrent.futures import ThreadPoolExecutor
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 
-from vlmvac import day as steps
+from vlmvac.backends import build_backends
 from vlmvac.config import RunConfig
+from vlmvac.day import Day
+from vlmvac.runs import day_done, next_day
+from vlmvac.student import ensure_base
 
-
-def _query_teacher(cfg: RunConfig, frames: list, gated: steps.Gated) -> list:
-    """Resolve the API key from a Prefect Secret block (never a flow parameter), then ask."""
-    key = None
-    if cfg.teacher_api_key_secret:
-        from prefect.blocks.system import Secret
-
-        key = Secret.load(cfg.teacher_api_key_secret).get()
-    return steps.query_teacher(cfg, frames, gated, api_key=key)
-
-
-# Coarse tasks, one per stage: Prefect costs ~10 ms a task, so never one task per frame.
-# Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
+# Coarse tasks, one per step of `vlmvac.day.Day`: Prefect costs ~10 ms a task, so never one task
+# per frame. Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
 _opts = dict(cache_policy=NO_CACHE, persist_result=False)
-TASKS = {
-    "ingest": task(steps.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts),
-    "gate": task(steps.gate, name="gate", **_opts),
-    # A real teacher is a remote API: per-frame failures are recorded inside the task; the task
-    # retries only when the whole step fails (e.g. the endpoint is down).
-    "query_teacher": task(
-        _query_teacher,
-        name="query-teacher",
-        retries=3,
-        retry_delay_seconds=[10, 30, 90],
-        **_opts,
-    ),
-    "append_to_pool": task(
-        steps.append_to_pool, name="append-to-pool", retries=2, retry_delay_seconds=2, **_opts
-    ),
-    "evaluate": task(steps.evaluate, name="evaluate", **_opts),
-    "build_buffer": task(steps.build_buffer, name="build-buffer", **_opts),
-    "fine_tune": task(steps.fine_tune, name="fine-tune", **_opts),
-    "evaluate_holdout": task(steps.evaluate_holdout, name="evaluate-holdout", **_opts),
-    "record_metrics": task(
-        steps.record_metrics, name="record-metrics", retries=2, retry_delay_seconds=2, **_opts
-    ),
-}
+ingest = task(Day.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts)
+gate = task(Day.gate, name="gate", **_opts)
+# A real teacher is a remote API: per-frame failures are recorded inside the task; the task
+# retries only when the whole step fails (e.g. the endpoint is down).
+query_teacher = task(
+    Day.query_teacher, name="query-teacher", retries=3, retry_delay_seconds=[10, 30, 90], **_opts
+)
+append_to_pool = task(
+    Day.append_to_pool, name="append-to-pool", retries=2, retry_delay_seconds=2, **_opts
+)
+evaluate = task(Day.evaluate, name="evaluate", **_opts)
+build_buffer = task(Day.build_buffer, name="build-buffer", **_opts)
+fine_tune = task(Day.fine_tune, name="fine-tune", **_opts)
+evaluate_holdout = task(Day.evaluate_holdout, name="evaluate-holdout", **_opts)
+record_metrics = task(
+    Day.record_metrics, name="record-metrics", retries=2, retry_delay_seconds=2, **_opts
+)
 
 
-def _task(name: str, fn):
-    return TASKS[name]
+def _api_key(cfg: RunConfig) -> str | None:
+    """The teacher's API key from a Prefect Secret block (never a flow parameter)."""
+    if not cfg.teacher_api_key_secret:
+        return None
+    from prefect.blocks.system import Secret
+
+    return Secret.load(cfg.teacher_api_key_secret).get()
 
 
 @flow(name="operating-day", flow_run_name="{config[run_id]}-day-{day}")
 def operating_day(config: dict, day: int) -> dict:
     """One day: ingest -> gate -> query teacher -> append to pool -> evaluate -> buffer -> fine-tune."""
     cfg = RunConfig.from_dict(config)
-    row = steps.run_day(cfg, day, step=_task)
+    d = Day.start(cfg, day, build_backends(cfg, api_key=_api_key(cfg)))
+    ing = ingest(d)
+    gated = gate(d, ing)
+    results = query_teacher(d, ing, gated)
+    counts = append_to_pool(d, ing, gated, results)
+    scores = evaluate(d, ing, gated, results)
+    buf = build_buffer(d, gated.student)
+    trained = fine_tune(d, buf, gated.student)
+    evaluate_holdout(d, trained)
+    row = record_metrics(d, ing, counts, scores, trained)
     get_run_logger().info(
         "%s day %d: F1 %.3f, %d/%d frames queried, %d trained, %.1f s training, %.0f J (%s)",
         cfg.run_id,
@@ -80,7 +80,7 @@ def _run_days(cfg: RunConfig, days: int, force: bool, logger) -> list[dict]:
     """Days 1..days of one run, in order; finished days are skipped unless forced."""
     rows = []
     for day in range(1, days + 1):
-        if not force and steps.day_done(cfg, day):
+        if not force and day_done(cfg, day):
             logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
             continue
         rows.append(operating_day(cfg.to_dict(), day))
@@ -116,7 +116,7 @@ def backfill(
     ]
     logger = get_run_logger()  # worker threads have no flow context of their own
     if runs:  # every run starts from the same pretrained base: build it once, before fanning out
-        steps.ensure_base(runs[0], log=logger.info)
+        ensure_base(runs[0], log=logger.info)
     if workers <= 1:
         return [row for cfg in runs for row in _run_days(cfg, days, force, logger)]
     # Cumulative trains on everything each night, so it is the longest run: start it first.
@@ -130,7 +130,7 @@ def backfill(
 def nightly(config: dict) -> dict:
     """The next unfinished day of a run: what the nightly deployment executes."""
     cfg = RunConfig.from_dict(config)
-    return operating_day(cfg.to_dict(), steps.next_day(cfg))
+    return operating_day(cfg.to_dict(), next_day(cfg))
 
 
 if __name__ == "__main__":

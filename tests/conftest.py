@@ -3,17 +3,13 @@
 import os
 import tempfile
 
-# Before anything imports prefect or torch.
-_home = tempfile.mkdtemp(prefix="vlmvac-prefect-")
-os.environ["PREFECT_HOME"] = _home
-os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-os.environ.setdefault("DO_NOT_TRACK", "1")
-os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+# Before anything imports prefect or torch; `flows` sets the rest of the offline environment.
+os.environ["PREFECT_HOME"] = tempfile.mkdtemp(prefix="vlmvac-prefect-")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
+
+import flows  # noqa: E402, F401
 
 
 @pytest.fixture(scope="session")

@@ -1,8 +1,10 @@
 import json
+from dataclasses import fields
 
 import pytest
 
 from flows.cli import build_parser, main
+from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
 
 
@@ -42,6 +44,38 @@ def test_unknown_method_is_refused(capsys):
     with pytest.raises(SystemExit):
         main(["backfill", "--methods", "replay,magic"])
     assert "unknown method(s) magic" in capsys.readouterr().err
+
+
+def test_every_config_field_is_an_option_of_day(capsys):
+    with pytest.raises(SystemExit):
+        main(["day", "--help"])
+    out = capsys.readouterr().out
+    for name in {f.name for f in fields(RunConfig)} - {"days"}:
+        assert f"--{name.replace('_', '-')} " in out, name
+    assert "--audit-fraction" in out and "--holdout-frames" in out and "--run-id" in out
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["day", "--day", "1", "--teacher", "gpt5"], "--teacher: unknown teacher 'gpt5'; choose"),
+        (["backfill", "--image-features", "sift"], "choose from colour, student"),
+        (["demo", "--holdout-frames", "-1"], "--holdout-frames: holdout_frames must be >= 0"),
+        (["reproduce", "--audit-fraction", "2"], "audit_fraction must be >= 0.0 and <= 1.0"),
+        (["serve", "--source", "s3://bucket"], "use world, folder:PATH"),
+        (["backfill", "--source", "folder:/nonexistent/frames"], "does not exist"),
+        (["pretrain", "--device", "tpu"], "choose from cpu, cuda"),
+        (["day", "--day", "1", "--run-id", "a/b"], "--run-id: bad run_id 'a/b'"),
+        (["day", "--day", "1", "--epochs", "many"], "argument --epochs: invalid int value"),
+    ],
+)
+def test_a_bad_option_fails_at_once_in_one_line(tmp_path, capsys, args, says):
+    storage = tmp_path / "store"
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--storage", str(storage)])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and says in err and err.count("\n") == 1, err
+    assert not storage.exists()  # nothing was written
 
 
 def _metrics(tmp_path):
@@ -107,26 +141,16 @@ def test_sql_error_is_a_message_not_a_traceback(tmp_path, capsys):
 
 def test_predict_and_export_a_finished_day(tmp_path, capsys):
     import cv2
+    from tiny import tiny_config
 
-    from vlmvac import day as steps
-    from vlmvac.config import RunConfig
+    from vlmvac.day import run_day
+    from vlmvac.world import make_day
 
-    cfg = RunConfig(
-        storage=tmp_path,
-        method="naive",
-        frames_per_day=14,
-        image_size=96,
-        epochs=1,
-        max_train_seconds=3.0,
-        embedder="tfidf",
-        threads=1,
-        pretrain_frames=24,
-        pretrain_epochs=1,
-    )
-    steps.run_day(cfg, 1)
+    cfg = tiny_config(tmp_path, method="naive")
+    run_day(cfg, 1)
     images = tmp_path / "imgs"
     images.mkdir()
-    frame = steps.ingest(cfg, 2).frames[0]
+    frame = make_day(cfg.seed, 2, cfg.frames_per_day, cfg.image_size)[0]
     cv2.imwrite(str(images / "a.png"), cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
     (images / "b.png").write_bytes(b"not an image")
     out = tmp_path / "drawn"
@@ -140,3 +164,12 @@ def test_predict_and_export_a_finished_day(tmp_path, capsys):
     assert len(list((tmp_path / "yolo").rglob("*.txt"))) == len(
         Pool(tmp_path).read("buffer", "day = 1").to_pylist()
     )
+
+
+def test_cluster_eval_prints_its_scores_and_stores_them(tmp_path, capsys):
+    args = ["cluster-eval", "--frames", "24", "--clusters", "3", "--features", "colour"]
+    assert main([*args, "--format", "json", "--storage", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    stored = Pool(tmp_path).read("cluster_eval").to_pylist()
+    assert [r["feature"] for r in stored] == list(out["features"]) == ["colour"]
+    assert stored[0]["purity"] == out["features"]["colour"]["purity"] and stored[0]["frames"] == 24

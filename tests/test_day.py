@@ -1,30 +1,22 @@
 """The operating day as plain functions (no Prefect): every stage on a few tiny frames."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
+from tiny import tiny_config as _cfg
 
-import vlmvac.teacher as teacher_pkg
 from vlmvac import day as steps
-from vlmvac.config import RunConfig
+from vlmvac.backends import build_backends
 from vlmvac.pool import Pool
 from vlmvac.pool.catalog import query_readonly
+from vlmvac.runs import day_done, next_day
+from vlmvac.student import checkpoint_path
 from vlmvac.teacher.base import TeacherReply
 
-TINY = dict(
-    frames_per_day=14,
-    image_size=96,
-    epochs=1,
-    max_train_seconds=3.0,
-    embedder="tfidf",
-    threads=1,
-    pretrain_frames=24,
-    pretrain_epochs=1,
-)
-
-
-def _cfg(tmp_path, **kw) -> RunConfig:
-    return RunConfig(storage=tmp_path, **{**TINY, **kw})
+STEPS = ["ingest", "gate", "query_teacher", "append_to_pool", "evaluate", "build_buffer"]
+STEPS += ["fine_tune", "evaluate_holdout"]
 
 
 def _count(pool: Pool, table: str, run_id: str, day: int) -> int:
@@ -58,7 +50,8 @@ def test_two_days_fill_every_table(tmp_path):
     audits = pool.read("experiences", "run_id = ? AND audit", [cfg.run_id]).column("frame_id")
     assert len(audits) == rows[1]["audits"]
     assert not set(audits.to_pylist()) & {b["frame_id"] for b in buf}  # audits never train
-    assert steps.checkpoint_path(cfg, 2).exists() and steps.next_day(cfg) == 3
+    assert checkpoint_path(cfg, 2).exists() and next_day(cfg) == 3
+    assert list(json.loads(rows[1]["stage_seconds"])) == STEPS
     emb = (
         pool.read("experiences", "run_id = ? AND status = 'ok'", [cfg.run_id])
         .column("embedding")
@@ -95,19 +88,38 @@ def test_crash_mid_day_loses_nothing_and_rerun_completes(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("power cut during training")
 
-    monkeypatch.setattr(steps, "fine_tune", boom)
+    monkeypatch.setattr(steps.Day, "fine_tune", boom)
     with pytest.raises(RuntimeError, match="power cut"):
         steps.run_day(cfg, 1)
     pool = Pool(tmp_path)
     assert _count(pool, "frames", cfg.run_id, 1) == 14  # what was done before the crash is kept
-    assert not steps.day_done(cfg, 1) and steps.next_day(cfg) == 1
+    assert not day_done(cfg, 1) and next_day(cfg) == 1
     monkeypatch.undo()
     steps.run_day(cfg, 1)
-    assert steps.day_done(cfg, 1)
+    assert day_done(cfg, 1)
     assert (
         _count(pool, "frames", cfg.run_id, 1) == 14
         and _count(pool, "daily_metrics", cfg.run_id, 1) == 1
     )
+
+
+def test_deferred_frames_come_back_from_the_image_store_until_asked(tmp_path):
+    cfg = _cfg(tmp_path, method="cumulative", frames_per_day=6, max_queries_per_day=2)
+    cfg.gate_threshold, cfg.holdout_frames = 1.0, 0  # every frame is uncertain
+    rows = [steps.run_day(cfg, d) for d in (1, 2, 3)]
+    assert [(r["frames"], r["queries"], r["deferred"]) for r in rows] == [
+        (6, 2, 4),
+        (10, 2, 8),  # yesterday's 4 first: 2 asked, 2 deferred again with today's 6
+        (14, 2, 12),
+    ]
+    pool = Pool(tmp_path)
+    deferred = pool.read("frames", "day = 2 AND deferred").column("frame_id").to_pylist()
+    day3 = pool.read("frames", "day = 3").column("frame_id").to_pylist()
+    assert day3[:8] == deferred and sum(f.startswith("w0-d1-") for f in day3) == 2
+    # the simulated teacher answers carried frames from their truth, found again by frame id
+    asked = pool.read("experiences", "day = 3 AND status <> 'deferred'").to_pylist()
+    assert [e["frame_id"] for e in asked] == deferred[:2]
+    assert all(e["status"] == "ok" for e in asked)
 
 
 class _SloppyTeacher:
@@ -115,7 +127,7 @@ class _SloppyTeacher:
 
     name = "sloppy"
 
-    def __init__(self, **kw):
+    def __init__(self):
         self.n = 0
 
     def ask(self, frame):
@@ -124,10 +136,9 @@ class _SloppyTeacher:
         return TeacherReply(raw=raw, latency_s=0.0, model="sloppy", prompt_version="t")
 
 
-def test_unparseable_answers_are_recorded_not_fatal(tmp_path, monkeypatch):
-    monkeypatch.setattr(teacher_pkg, "make_teacher", lambda name, **kw: _SloppyTeacher())
+def test_unparseable_answers_are_recorded_not_fatal(tmp_path):
     cfg = _cfg(tmp_path, method="naive", teacher_concurrency=1)
-    row = steps.run_day(cfg, 1)
+    row = steps.run_day(cfg, 1, build_backends(cfg, teacher=_SloppyTeacher()))
     exp = Pool(tmp_path).read("experiences", "run_id = ?", [cfg.run_id]).to_pylist()
     bad = [e for e in exp if e["status"] == "parse_error"]
     assert len(bad) == 7 and row["parse_errors"] == 7
@@ -149,7 +160,7 @@ class _CornerGrounder:
         return np.array([[2, 2, 20, 20]], np.float32), np.array([0.8], np.float32)
 
 
-def test_folder_day_skips_a_corrupt_image_and_scores_against_the_teacher(tmp_path, monkeypatch):
+def test_folder_day_skips_a_corrupt_image_and_scores_against_the_teacher(tmp_path):
     frames_dir = tmp_path / "frames"
     frames_dir.mkdir()
     rng = np.random.default_rng(0)
@@ -158,10 +169,9 @@ def test_folder_day_skips_a_corrupt_image_and_scores_against_the_teacher(tmp_pat
             str(frames_dir / f"f{i}.png"), rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
         )
     (frames_dir / "f9.png").write_bytes(b"truncated")
-    monkeypatch.setattr(teacher_pkg, "make_teacher", lambda name, **kw: _FixedTeacher())
-    monkeypatch.setattr(teacher_pkg, "make_grounder", lambda name, **kw: _CornerGrounder())
     cfg = _cfg(tmp_path / "store", method="naive", source=f"folder:{frames_dir}")
-    row = steps.run_day(cfg, 1)
+    fakes = build_backends(cfg, teacher=_FixedTeacher(), grounder=_CornerGrounder())
+    row = steps.run_day(cfg, 1, fakes)
     assert row["frames"] == 4 and row["skipped"] == 1
     assert row["f1"] is None and row["f1_teacher"] is not None  # no truth: scored vs the teacher
     rows = Pool(cfg.storage).read("frames", "run_id = ?", [cfg.run_id]).to_pylist()

@@ -10,7 +10,6 @@ from vlmvac.features import (
     ResNet50Features,
     StudentFeatures,
     lbp_histogram,
-    make_image_features,
     orientation_histogram,
 )
 from vlmvac.world import make_frames
@@ -30,7 +29,7 @@ def test_lbp_and_orientation_known_answers():
 def test_colour_features_shape_and_norm():
     rng = np.random.default_rng(0)
     images = [rng.integers(0, 256, (40, 50, 3), dtype=np.uint8) for _ in range(3)]
-    feats = make_image_features("colour")
+    feats = ColourTextureFeatures()
     x = feats.extract(images)
     assert x.shape == (3, feats.dim) and x.dtype == np.float32
     assert np.allclose(np.linalg.norm(x, axis=1), 1.0, atol=1e-5)
@@ -69,15 +68,13 @@ def test_student_features_shape_norm_and_untouched_net():
     with pytest.raises(ValueError, match="no module"):
         StudentFeatures(student, layers=("nope",))
     with pytest.raises(ValueError, match="student="):
-        make_image_features("student")
+        StudentFeatures(None)
 
 
 def test_resnet50_missing_weights_is_a_clear_error(tmp_path):
     missing = tmp_path / "resnet50.pth"
     with pytest.raises(FileNotFoundError, match="ResNet50 weights file not found.*resnet50.pth"):
         ResNet50Features(missing)
-    with pytest.raises(FileNotFoundError, match="not found"):
-        make_image_features("resnet50", weights_path=str(missing))
     with pytest.raises(ValueError, match="weights file"):
         ResNet50Features(None)
 
@@ -138,8 +135,3 @@ def test_resnet50_loads_given_weights_and_rejects_wrong_ones(tmp_path, monkeypat
     torch.save({"conv.weight": torch.zeros(1)}, bad)
     with pytest.raises(ValueError, match="not a torchvision resnet50"):
         ResNet50Features(bad)
-
-
-def test_unknown_extractor():
-    with pytest.raises(ValueError, match="colour"):
-        make_image_features("sift")

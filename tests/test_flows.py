@@ -1,19 +1,11 @@
 """End to end through Prefect: three short days of two runs side by side, then a backfill that skips them."""
 
+import json
+
 import pytest
+from tiny import tiny_config
 
-from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
-
-TINY = dict(
-    frames_per_day=14,
-    image_size=96,
-    epochs=1,
-    max_train_seconds=3.0,
-    threads=1,
-    pretrain_frames=24,
-    pretrain_epochs=1,
-)
 
 
 @pytest.mark.usefixtures("prefect_harness")
@@ -22,7 +14,7 @@ def test_backfill_three_days_through_prefect(tmp_path):
 
     from flows.day import backfill
 
-    cfg = RunConfig(storage=tmp_path, **TINY).to_dict()  # default embedder: the real MiniLM model
+    cfg = tiny_config(tmp_path, embedder="minilm").to_dict()  # the real MiniLM model
     rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
     assert [(r["run_id"], r["day"]) for r in rows] == [
         (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
@@ -38,17 +30,13 @@ def test_backfill_three_days_through_prefect(tmp_path):
 
     with get_client(sync_client=True) as client:
         names = {t.name.rsplit("-", 1)[0] for t in client.read_task_runs()}
-    for step in (
-        "ingest",
-        "gate",
-        "query-teacher",
-        "append-to-pool",
-        "evaluate",
-        "build-buffer",
-        "fine-tune",
-        "record-metrics",
-    ):
+    steps = ["ingest", "gate", "query-teacher", "append-to-pool", "evaluate", "build-buffer"]
+    steps += ["fine-tune", "evaluate-holdout"]
+    for step in [*steps, "record-metrics"]:
         assert step in names, step
+    # the flow's tasks ran the plain day's steps, in the same order
+    timed = [list(json.loads(r["stage_seconds"])) for r in rows]
+    assert all(t == [s.replace("-", "_") for s in steps] for t in timed)
 
     # a second backfill finds every day done: nothing reruns, nothing duplicates
     assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2) == []
@@ -83,3 +71,17 @@ def test_reproduce_prints_table_one_as_json(tmp_path, capsys):
         (m, d) for m in ("replay", "naive", "cumulative") for d in (1, 2, 3, 4)
     )
     assert all(m["f1_paper"] is not None for m in metrics)
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_day_of_vision_replay_on_the_students_features(tmp_path, capsys):
+    from flows.cli import main
+
+    tiny = ["--frames-per-day", "10", "--image-size", "64", "--epochs", "1", "--threads", "1"]
+    tiny += ["--embedder", "tfidf", "--holdout-frames", "0", "--energy-idle-s", "0"]
+    tiny += ["--pretrain-frames", "16", "--pretrain-epochs", "1", "--storage", str(tmp_path)]
+    args = ["day", "--day", "1", "--method", "vision-replay", "--image-features", "student"]
+    assert main([*args, "--n-clusters", "3", *tiny]) == 0
+    assert "'run_id': 'vision-replay-s0'" in capsys.readouterr().out
+    buf = Pool(tmp_path).read("buffer", "day = 1").to_pylist()
+    assert buf and len({b["cluster"] for b in buf}) == 3  # on the base student's features

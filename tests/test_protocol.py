@@ -3,26 +3,24 @@
 import numpy as np
 import pytest
 import torch
+from tiny import tiny_config
 
 from vlmvac import day as steps
+from vlmvac.backends import build_backends
 from vlmvac.config import PAPER_METHODS, RunConfig
 from vlmvac.metrics import evaluate, evaluate_paper
 from vlmvac.pool import Pool
-from vlmvac.student import BuiltinStudent
+from vlmvac.student import BuiltinStudent, checkpoint_path, ensure_base, load_student, make_student
 from vlmvac.student.pretrain import PretrainSpec, base_key, base_path
 from vlmvac.types import AVOID, SUCK, Detections, Label
 from vlmvac.world import make_frames
 
-TINY = dict(
-    frames_per_day=16,
-    image_size=96,
-    epochs=2,
-    embedder="tfidf",
-    threads=1,
-    holdout_frames=0,
-    pretrain_frames=24,
-    pretrain_epochs=1,
-)
+# Equal epochs and no clock: the protocol's budget, on a tiny run.
+PROTOCOL = dict(frames_per_day=16, epochs=2, max_train_seconds=None, holdout_frames=0)
+
+
+def _cfg(tmp_path, **kw) -> RunConfig:
+    return tiny_config(tmp_path, **{**PROTOCOL, **kw})
 
 
 def _dets(boxes, scores, classes) -> Detections:
@@ -73,32 +71,32 @@ def test_every_method_gets_the_same_epochs_and_no_clock(tmp_path):
     assert RunConfig().max_train_seconds is None  # a wall-clock cap is opt-in
     rows = []
     for method in PAPER_METHODS:
-        cfg = RunConfig(storage=tmp_path, method=method, **TINY)
+        cfg = _cfg(tmp_path, method=method)
         rows += [steps.run_day(cfg, d) for d in (1, 2)]
     bs = 16
     for r in rows:
         n = r["train_samples"]
         per_epoch = max(1, n // min(bs, n)) * min(bs, n)
-        assert r["train_sample_steps"] == TINY["epochs"] * per_epoch, r
+        assert r["train_sample_steps"] == PROTOCOL["epochs"] * per_epoch, r
     day2 = {r["method"]: r for r in rows if r["day"] == 2}
     # cumulative trains on everything queried so far, naive on today only
     assert day2["cumulative"]["train_samples"] > day2["naive"]["train_samples"]
 
 
 def test_cumulative_restarts_from_the_base_each_night(tmp_path):
-    cfg = RunConfig(storage=tmp_path, method="cumulative", **TINY)
+    cfg = _cfg(tmp_path, method="cumulative")
     for d in (1, 2):
         steps.run_day(cfg, d)
     # Redo night 2 by hand from the base: the same weights as the stored day-2 student.
-    buf = steps.build_buffer(cfg, 2)
+    buf = steps.Day(cfg, 2, build_backends(cfg)).build_buffer(student=None)
     images = Pool(tmp_path).images
-    student = steps.new_student(cfg)
+    student = make_student(cfg)
     student.fit([images.get(s) for s in buf.shas], buf.labels, epochs=cfg.epochs, seed=2)
-    stored = BuiltinStudent.load(steps.checkpoint_path(cfg, 2))
+    stored = BuiltinStudent.load(checkpoint_path(cfg, 2))
     for (k, v), w in zip(student.net.state_dict().items(), stored.net.state_dict().values()):
         assert torch.equal(v, w), k
     # ...and not from yesterday's student
-    warm = steps.load_student(cfg, 1)
+    warm = load_student(cfg, 1)
     warm.fit([images.get(s) for s in buf.shas], buf.labels, epochs=cfg.epochs, seed=2)
     assert not all(
         torch.equal(v, w)
@@ -107,10 +105,10 @@ def test_cumulative_restarts_from_the_base_each_night(tmp_path):
 
 
 def test_base_keeps_the_pretrained_backbone_and_starts_fresh_heads(tmp_path):
-    cfg = RunConfig(storage=tmp_path, **TINY)
-    path = steps.ensure_base(cfg)
+    cfg = _cfg(tmp_path)
+    path = ensure_base(cfg)
     base = torch.load(path, weights_only=True)["state_dict"]
-    s = steps.new_student(cfg)
+    s = make_student(cfg)
     state = s.net.state_dict()
     assert torch.equal(state["stem.0.weight"], base["stem.0.weight"])
     assert torch.equal(state["box.1.weight"], base["box.1.weight"])
@@ -119,7 +117,7 @@ def test_base_keeps_the_pretrained_backbone_and_starts_fresh_heads(tmp_path):
     frames = make_frames(0, "gray carpet", 8, 96)
     # fresh heads: unsure of everything, so day 1 asks the teacher about every frame
     assert max(d.max_score for d in s.predict([f.image for f in frames])) < 0.9
-    scratch = steps.new_student(RunConfig(storage=tmp_path, base="scratch", **TINY))
+    scratch = make_student(_cfg(tmp_path, base="scratch"))
     assert not torch.equal(scratch.net.state_dict()["stem.0.weight"], base["stem.0.weight"])
 
 
@@ -176,7 +174,7 @@ def test_metrics_never_include_the_gate_factor(tmp_path, gray_student):
     assert (ood < 0.01).all()
     for d, p in zip(dets, plain):
         np.testing.assert_array_equal(d.scores, p.scores)
-    cfg = RunConfig(storage=tmp_path, **TINY)
+    cfg = _cfg(tmp_path)
     gated = steps.Gated(
         dets, np.array([d.max_score for d in dets]) * ood, np.ones(12, bool), np.zeros(12, bool),
         np.array([d.max_score for d in dets]), ood,
@@ -184,8 +182,8 @@ def test_metrics_never_include_the_gate_factor(tmp_path, gray_student):
     ing = steps.Ingested(frames, ["x"] * 12, True)
     for f in frames:
         f.day = 1
-    scores = steps.evaluate(cfg, 1, ing, gated, [])
-    assert scores["f1"] == pytest.approx(evaluate(plain, [f.truth for f in frames]).f1)
+    scores = steps.Day(cfg, 1, build_backends(cfg)).evaluate(ing, gated, [])
+    assert scores.f1 == pytest.approx(evaluate(plain, [f.truth for f in frames]).f1)
 
 
 def test_gate_sends_most_frames_of_an_unseen_floor_to_the_teacher(tmp_path, gray_student):

@@ -4,31 +4,21 @@ import cv2
 import numpy as np
 from openai_stub import OpenAIStub, Reply
 from test_teacher_owlvit import tiny_owl
+from tiny import tiny_config
 
 from vlmvac import day as steps
 from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
 
-TINY = dict(
-    image_size=96,
-    epochs=1,
-    max_train_seconds=3.0,
-    embedder="tfidf",
-    threads=1,
-    pretrain_frames=24,
-    pretrain_epochs=1,
-)
-
 
 def _openai_cfg(tmp_path, stub, source: str, **kw) -> RunConfig:
     """A tiny naive run whose teacher is the loopback OpenAI stub."""
-    return RunConfig(
-        storage=tmp_path / "store",
+    return tiny_config(
+        tmp_path / "store",
         method="naive",
         source=source,
         teacher="openai",
         teacher_base_url=stub.base_url,
-        **TINY,
         **kw,
     )
 

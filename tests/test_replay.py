@@ -1,6 +1,12 @@
 import numpy as np
 
-from vlmvac.replay import Candidates, balanced_sample, make_strategy
+from vlmvac.backends import STRATEGIES
+from vlmvac.config import RunConfig
+from vlmvac.replay import Candidates, balanced_sample
+
+
+def make_strategy(name: str, buffer_size: int = 300, n_clusters: int = 20):
+    return STRATEGIES[name](RunConfig(buffer_size=buffer_size, n_clusters=n_clusters))
 
 
 def _cands(n_per_group=40, groups=6, days=3, dim=8, seed=0):

@@ -23,8 +23,6 @@ from vlmvac.teacher import (
     TeacherReply,
     cache_key,
     canonical_item,
-    make_grounder,
-    make_teacher,
     parse_answer,
     query_frames,
     summarize,
@@ -384,14 +382,3 @@ def test_query_frames_records_garbage_and_failures_without_raising() -> None:
 def test_query_frames_shows_progress(capsys) -> None:
     query_frames(world_frames(3), SimulatedVLM(), SimulatedGrounder(), progress=True)
     assert "3/3" in capsys.readouterr().err
-
-
-def test_factories(tmp_path) -> None:
-    assert isinstance(make_teacher("simulated", seed=2), SimulatedVLM)
-    cached = make_teacher("simulated", cache_dir=tmp_path)
-    assert isinstance(cached, CachedTeacher) and cached.name == "simulated"
-    assert isinstance(make_grounder("simulated"), SimulatedGrounder)
-    with pytest.raises(ValueError, match="unknown teacher"):
-        make_teacher("gpt5")
-    with pytest.raises(ValueError, match="unknown grounder"):
-        make_grounder("yolo")

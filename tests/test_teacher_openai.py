@@ -20,7 +20,6 @@ from vlmvac.teacher import (
     TeacherFailed,
     TeacherRateLimited,
     TeacherTimeout,
-    make_teacher,
     query_frames,
     summarize,
 )
@@ -160,13 +159,7 @@ def test_cache_second_run_sends_no_requests_and_tokens_add_up(tmp_path) -> None:
         assert len(stub.requests) == 4
         third = query_frames(
             fs,
-            make_teacher(
-                "openai",
-                cache_dir=tmp_path,
-                base_url=stub.base_url,
-                api_key=KEY,
-                model="gpt-4o-mini",
-            ),
+            CachedTeacher(vlm(stub, model="gpt-4o-mini"), ReplyCache(tmp_path)),
             SimulatedGrounder(),
             max_queries=1,
         )
@@ -210,9 +203,3 @@ def test_api_key_never_leaks(caplog, monkeypatch) -> None:
         OpenAIVLM()
     monkeypatch.setenv("OPENAI_API_KEY", KEY)
     assert KEY not in repr(OpenAIVLM())
-
-
-def test_factory_builds_openai_ignoring_simulation_knobs() -> None:
-    with OpenAIStub([Reply(GOOD)]) as stub:
-        t = make_teacher("openai", seed=3, error_rate=0.1, base_url=stub.base_url, api_key=KEY)
-        assert isinstance(t, OpenAIVLM) and t.ask(frames(1)[0]).raw == GOOD

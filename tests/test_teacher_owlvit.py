@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from vlmvac.teacher import GrounderError, SimulatedVLM, make_grounder, query_frames
+from vlmvac.backends import GROUNDERS
+from vlmvac.config import RunConfig
+from vlmvac.teacher import GrounderError, SimulatedVLM, query_frames
 from vlmvac.teacher.owlvit import OwlViTGrounder
 from vlmvac.types import AVOID, Frame, Label
 
@@ -96,7 +98,8 @@ def test_tiny_owl_model_grounds_boxes_in_the_right_format(tmp_path, kind: str) -
     assert len(boxes) == (12 if kind == "owlv2" else 16)
     assert g.ground(f, "NONE", 2)[0].shape == (0, 4)
     assert len(OwlViTGrounder(path, box_threshold=1.01).ground(f, "nails", 2)[0]) == 0
-    res = query_frames([f], SimulatedVLM(error_rate=0.0), make_grounder("owlvit", model_path=path))
+    grounder = GROUNDERS[kind](RunConfig(grounder=kind, grounder_model=str(path)))
+    res = query_frames([f], SimulatedVLM(error_rate=0.0), grounder)
     assert res[0].status == "ok" and 1 <= len(res[0].label.boxes) <= 2
 
 
@@ -110,7 +113,7 @@ def test_missing_weights_say_how_to_provide_them(tmp_path, monkeypatch) -> None:
         assert "huggingface-cli download google/owlvit-base-patch32" in msg
         assert "--grounder-model PATH" in msg and path in msg
     with pytest.raises(GrounderError, match="huggingface-cli"):
-        make_grounder("owlvit", seed=0)  # the default hub id, not in this empty cache
+        GROUNDERS["owlvit"](RunConfig(grounder="owlvit"))  # the default hub id, not cached here
 
 
 def test_a_non_owl_model_is_refused(tmp_path) -> None:

@@ -355,3 +355,14 @@ def save_cluster_mosaic(
     if not cv2.imwrite(str(path), sheet):
         raise OSError(f"could not write {path}")
     return path
+
+
+def store_cluster_eval(storage: str | Path, seed: int, result: dict) -> list[dict]:
+    """Write a study's scores to the pool's `cluster_eval` table (replacing the seed's); the rows."""
+    from vlmvac.pool import Pool
+    from vlmvac.pool.rows import cluster_eval_rows, run_keys
+
+    run_id = f"cluster-eval-s{seed}"
+    rows = cluster_eval_rows(run_keys(run_id, "cluster-eval", seed, 0), result)
+    Pool(storage).write_day("cluster_eval", run_id, 0, rows)
+    return rows

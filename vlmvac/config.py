@@ -1,16 +1,30 @@
-"""Run configuration: one dataclass whose defaults are the paper's protocol, scaled to a CPU."""
+"""Run configuration: one dataclass whose defaults are the paper's protocol, scaled to a CPU.
+
+Each field carries its help and its checks in `metadata` (`help`, and `ge`/`gt`/`le` bounds or
+`choices`); the CLI is generated from them. Backend names (method, teacher, grounder, embedder,
+student, image features, source) are checked against the registries in `vlmvac.backends`.
+"""
 
 from __future__ import annotations
 
+import operator
 import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
-METHODS = ("replay", "naive", "cumulative", "random", "balanced", "vision-replay")
 PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
 DEVICES = ("cpu", "cuda")
+
+
+class ConfigError(ValueError):
+    """A field of a RunConfig with a value it cannot take; the message names the valid ones."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
 
 
 def default_storage() -> Path:
@@ -18,78 +32,184 @@ def default_storage() -> Path:
     return Path(os.environ.get("VLMVAC_STORAGE", "storage"))
 
 
+def _opt(default: Any, help: str, **checks: Any) -> Any:
+    """A field with its help and checks (`ge`, `gt`, `le`, `choices`) in its metadata."""
+    if callable(default):
+        return field(default_factory=default, metadata={"help": help, **checks})
+    return field(default=default, metadata={"help": help, **checks})
+
+
 @dataclass
 class RunConfig:
     """Everything that determines one run (one method, one seed) of the operating-day loop."""
 
-    method: str = "replay"
-    seed: int = 0
-    days: int = 9
+    method: str = _opt(
+        "replay",
+        "replay strategy: replay (language k-means replay, the paper), naive (today only, warm), "
+        "cumulative (everything, from the base), random (uniform draw, same buffer size), "
+        "balanced (equal per teacher-named item and floor), vision-replay (k-means on image "
+        "features)",
+    )
+    seed: int = _opt(0, "world and model seed", ge=0)
+    days: int = _opt(9, "virtual days to run", ge=1)
     # frames
-    source: str = "world"
-    frames_per_day: int = 270
-    image_size: int = 128
+    source: str = _opt(
+        "world",
+        "frame source: world (the synthetic household), folder:PATH (image files; subfolders "
+        "are days in name order), video:PATH[@K] (every K-th frame), rosbag:PATH[#TOPIC][@K] "
+        "(a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
+    )
+    frames_per_day: int = _opt(270, "frames per virtual day (the paper: about 270)", ge=1)
+    image_size: int = _opt(
+        128, "frame side in pixels for the synthetic world and the student", ge=16
+    )
     # gate
-    gate_threshold: float = 0.9
+    gate_threshold: float = _opt(
+        0.9,
+        "a frame goes to the teacher when no student box reaches this confidence",
+        ge=0.0,
+        le=1.0,
+    )
     # The gate may also ask about frames unlike the student's training frames (the paper's
     # future work, our one documented deviation); it never changes a detection or a metric.
-    ood_gate: str = "familiarity"
+    ood_gate: str = _opt(
+        "familiarity",
+        "familiarity: the gate also asks about frames unlike the student's training frames "
+        "(confidence x familiarity; our one documented deviation from the paper, which never "
+        "enters a metric); none: the paper's confidence-only gate",
+        choices=OOD_GATES,
+    )
     # teacher
-    teacher: str = "simulated"
-    teacher_model: str = "gpt-4o"
-    teacher_base_url: str | None = None
-    teacher_timeout_s: float = 30.0
-    teacher_api_key_secret: str | None = None  # name of a Prefect Secret block holding the key
-    teacher_error_rate: float = 0.03
-    teacher_concurrency: int = 4
-    max_queries_per_day: int | None = None
+    teacher: str = _opt(
+        "simulated",
+        "teacher backend: simulated (offline, answers from the world's truth) or openai (any "
+        "OpenAI-compatible chat endpoint: GPT-4o, vLLM, Ollama, LM Studio; key from "
+        "OPENAI_API_KEY)",
+    )
+    teacher_model: str = _opt("gpt-4o", "model name sent to the OpenAI-compatible endpoint")
+    teacher_base_url: str | None = _opt(
+        None, "OpenAI-compatible endpoint, e.g. http://localhost:11434/v1 (default: OpenAI)"
+    )
+    teacher_timeout_s: float = _opt(
+        30.0, "per-request timeout of the VLM teacher (seconds)", gt=0.0
+    )
+    teacher_api_key_secret: str | None = _opt(
+        None, "name of a Prefect Secret block holding the API key (for deployments)"
+    )
+    teacher_error_rate: float = _opt(
+        0.03, "simulated teacher: fraction of wrong answers", ge=0.0, le=0.8
+    )
+    teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1)
+    max_queries_per_day: int | None = _opt(
+        None,
+        "teacher budget per day; uncertain frames beyond it are recorded as deferred",
+        ge=0,
+    )
     # Confident frames also asked, only to score the student against the teacher (never trained
     # on); None: all of them with the free simulated teacher, 5% with a real one.
-    audit_fraction: float | None = None
-    grounder: str = "simulated"
-    grounder_model: str | None = None
+    audit_fraction: float | None = _opt(
+        None,
+        "share of confident frames also asked, only to score the student against the teacher, "
+        "never trained on (default: all with the simulated teacher, 5% with a real one)",
+        ge=0.0,
+        le=1.0,
+    )
+    grounder: str = _opt(
+        "simulated", "grounding backend: simulated, owlvit or owlv2 (local weights only)"
+    )
+    grounder_model: str | None = _opt(
+        None, "local folder (or HF cache id) of the OWL-ViT/OWLv2 weights"
+    )
     # replay
-    embedder: str = "minilm"
-    embedder_model: str = "text-embedding-3-small"  # for embedder "openai"
-    image_features: str = "colour"  # what vision-replay clusters
-    buffer_size: int = 300
-    n_clusters: int = 20
+    embedder: str = _opt(
+        "minilm",
+        "answer embeddings: minilm (all-MiniLM-L6-v2, bundled), tfidf (model-free) or openai "
+        "(OpenAI embeddings via --teacher-base-url's endpoint, cached)",
+    )
+    embedder_model: str = _opt(
+        "text-embedding-3-small",
+        "model for --embedder openai (text-embedding-3-small, text-embedding-ada-002)",
+    )
+    image_features: str = _opt(
+        "colour", "image features that vision-replay clusters: colour, student"
+    )
+    buffer_size: int = _opt(300, "replay buffer size (frames trained each night)", ge=1)
+    n_clusters: int = _opt(20, "k-means clusters for language replay", ge=1)
     # student
-    student: str = "builtin"  # or "yolov8n" (pip install -e .[yolo])
-    student_weights: str | None = None  # YOLOv8n .pt to start from; none: yolov8n.yaml, random init
+    student: str = _opt(
+        "builtin",
+        "student detector: builtin (compact torch detector, CPU-friendly) or yolov8n "
+        "(ultralytics, pip install -e .[yolo])",
+    )
+    student_weights: str | None = _opt(
+        None, "YOLOv8n weights (.pt) to start from; without, yolov8n.yaml from random init"
+    )
     # Every method starts from the base; "pretrained" is the built-in student's analogue of
     # COCO weights (`vlmvac pretrain`), "scratch" a random init (an ablation).
-    base: str = "pretrained"
-    pretrain_frames: int = 1500
-    pretrain_epochs: int = 12
-    base_dir: str | None = None  # where bases are cached; None: STORAGE/base
-    device: str = "cpu"
+    base: str = _opt(
+        "pretrained",
+        "the base every method starts from (and cumulative restarts from): pretrained (the "
+        "built-in student pretrained on other floors and objects, like COCO for YOLOv8n; built "
+        "once and cached) or scratch (random init, an ablation)",
+        choices=BASES,
+    )
+    pretrain_frames: int = _opt(
+        1500, "frames of the pretraining world for the built-in student's base", ge=1
+    )
+    pretrain_epochs: int = _opt(12, "epochs of pretraining for the built-in student's base", ge=1)
+    base_dir: str | None = _opt(
+        None, "folder where pretrained bases are cached (default: STORAGE/base)"
+    )
+    device: str = _opt("cpu", "torch device for YOLOv8n (cpu or cuda)", choices=DEVICES)
     # The same epochs for every method each night (the paper: 100 on a GPU).
-    epochs: int = 30
-    holdout_frames: int = 60  # per room seen so far, scored after each night (forgetting); 0: off
+    epochs: int = _opt(
+        30,
+        "training epochs per night, the same for every method (the paper: 100 on a GPU)",
+        ge=0,
+    )
+    holdout_frames: int = _opt(
+        60,
+        "held-out frames per room seen so far, scored after each night (forgetting); 0: off",
+        ge=0,
+    )
     # A wall-clock cap per night breaks comparability between methods: off unless asked for.
-    max_train_seconds: float | None = None
-    energy_idle_s: float = 10.0  # NVML: idle power averaged over this long before training
-    threads: int = 0  # 0: torch's choice capped at 2
-    storage: Path = field(default_factory=default_storage)
-    run_id: str = ""
+    max_train_seconds: float | None = _opt(
+        None,
+        "cap on training time per night (seconds); off by default because a wall-clock cap "
+        "gives methods unequal budgets and breaks comparability",
+        gt=0.0,
+    )
+    energy_idle_s: float = _opt(
+        10.0,
+        "with NVML, idle GPU power is averaged over this long before each night's training "
+        "and subtracted (the paper's protocol)",
+        ge=0.0,
+    )
+    threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0)
+    storage: Path = _opt(
+        default_storage,
+        "data root: Parquet pool, DuckDB catalog, checkpoints (default: $VLMVAC_STORAGE or "
+        "./storage)",
+    )
+    run_id: str = _opt("", "the run's name (default: METHOD-sSEED)")
 
     def __post_init__(self) -> None:
-        for name, choices in (
-            ("method", METHODS),
-            ("ood_gate", OOD_GATES),
-            ("base", BASES),
-            ("device", DEVICES),
-        ):
-            if getattr(self, name) not in choices:
-                raise ValueError(
-                    f"unknown {name} {getattr(self, name)!r}; choose from {', '.join(choices)}"
-                )
-        if self.device == "cuda" and self.student == "builtin":
-            raise ValueError("the built-in student runs on the CPU; --device cuda is for yolov8n")
         self.storage = Path(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
+        for f in fields(self):
+            _check(f.name, getattr(self, f.name), f.metadata)
+        if self.device == "cuda" and self.student == "builtin":
+            msg = "the built-in student runs on the CPU; --device cuda is for yolov8n"
+            raise ConfigError("device", msg)
+        from vlmvac.backends import check_names
+        from vlmvac.pool.store import check_run_id
+
+        check_names(self)
+        try:
+            check_run_id(self.run_id)
+        except ValueError as e:
+            raise ConfigError("run_id", str(e)) from None
 
     @property
     def audit(self) -> float:
@@ -109,3 +229,19 @@ class RunConfig:
         """The inverse of `to_dict`, ignoring unknown keys."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+_BOUNDS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le)}
+
+
+def _check(name: str, value: Any, checks: Any) -> None:
+    """ConfigError naming the valid values when `value` breaks one of the field's checks."""
+    if value is None:
+        return
+    choices = checks.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(name, f"unknown {name} {value!r}; choose from {', '.join(choices)}")
+    bounds = {k: checks[k] for k in _BOUNDS if k in checks}
+    if not all(_BOUNDS[k][1](value, b) for k, b in bounds.items()):
+        want = " and ".join(f"{_BOUNDS[k][0]} {b}" for k, b in bounds.items())
+        raise ConfigError(name, f"{name} must be {want}, got {value!r}")

@@ -109,6 +109,7 @@ def buffer_training_set(
 ) -> tuple[list[str], list[np.ndarray], list[Label]]:
     """Frame ids, RGB images and teacher labels of the (run_id, day) replay buffer."""
     from vlmvac.pool import Pool
+    from vlmvac.pool.rows import label_from_row
 
     pool = Pool(storage)
     buf = pool.read("buffer", "run_id = ? AND day = ?", [run_id, day]).to_pylist()
@@ -136,11 +137,7 @@ def buffer_training_set(
         if e is None:
             missing.append(r["frame_id"])
             continue
-        boxes = np.asarray(e["boxes"] or [], np.float32).reshape(-1, 4)
-        classes = np.asarray(e["classes"] or [], np.int64)
-        labels.append(
-            Label(e["item"], e["action"], int(e["count"] or 0), e["floor"], boxes, classes)
-        )
+        labels.append(label_from_row(e))
         images.append(pool.images.get(r["image_sha"]))
         frame_ids.append(r["frame_id"])
     if missing:

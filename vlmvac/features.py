@@ -154,6 +154,8 @@ class StudentFeatures:
     def __init__(
         self, student, layers: tuple[str, ...] = ("s4", "s8", "s16"), batch_size: int = 64
     ):
+        if student is None:
+            raise ValueError("student features need student= a BuiltinStudent")
         self.student = student
         self.layers = tuple(layers)
         self.batch_size = batch_size
@@ -279,19 +281,3 @@ class ResNet50Features:
                 x = torch.from_numpy(self._prepare(images[i : i + self.batch_size]))
                 rows.append(self.net(x).float().numpy())
         return l2_normalise(np.concatenate(rows))
-
-
-IMAGE_FEATURES = ("colour", "student", "resnet50")
-
-
-def make_image_features(name: str, **kw) -> ImageFeatures:
-    """An extractor by name: `colour` (size, hsv_bins), `student` (student), `resnet50` (weights_path)."""
-    if name == "colour":
-        return ColourTextureFeatures(**kw)
-    if name == "student":
-        if kw.get("student") is None:
-            raise ValueError("student features need student= a BuiltinStudent")
-        return StudentFeatures(**kw)
-    if name == "resnet50":
-        return ResNet50Features(kw.pop("weights_path", None), **kw)
-    raise ValueError(f"unknown image features {name!r}; choose from {', '.join(IMAGE_FEATURES)}")

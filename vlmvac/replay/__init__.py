@@ -15,8 +15,6 @@ from typing import Protocol
 
 import numpy as np
 
-from vlmvac.config import METHODS
-
 
 @dataclass
 class Candidates:
@@ -158,20 +156,3 @@ class CumulativeLearning:
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         return Selection(np.flatnonzero(cands.day <= day))
-
-
-def make_strategy(name: str, buffer_size: int = 300, n_clusters: int = 20) -> Strategy:
-    """A strategy by method name (see the module docstring)."""
-    if name == "replay":
-        return ClusterReplay(buffer_size, n_clusters)
-    if name == "vision-replay":
-        return ClusterReplay(buffer_size, n_clusters, name="vision-replay", features="image")
-    if name == "random":
-        return RandomReplay(buffer_size)
-    if name == "balanced":
-        return BalancedReplay(buffer_size)
-    if name == "naive":
-        return NaiveFineTuning()
-    if name == "cumulative":
-        return CumulativeLearning()
-    raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")

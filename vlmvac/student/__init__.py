@@ -1,6 +1,91 @@
-"""The built-in student detector: small, CPU-friendly, calibrated, fine-tuned warm each night."""
+"""The student: the built-in detector (or YOLOv8n), the run's base, and nightly checkpoints."""
 
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from vlmvac.config import RunConfig
+from vlmvac.student.base import Student
 from vlmvac.student.builtin import BuiltinStudent
 from vlmvac.student.train import TrainStats
 
-__all__ = ["BuiltinStudent", "TrainStats"]
+if TYPE_CHECKING:
+    from vlmvac.student.pretrain import PretrainSpec
+
+__all__ = [
+    "BuiltinStudent",
+    "Student",
+    "TrainStats",
+    "base_dir",
+    "base_spec",
+    "checkpoint_path",
+    "ensure_base",
+    "load_student",
+    "make_student",
+    "save_student",
+]
+
+
+def _class(cfg: RunConfig) -> type[Student]:
+    from vlmvac.backends import STUDENTS
+
+    return STUDENTS[cfg.student]()
+
+
+def base_spec(cfg: RunConfig) -> PretrainSpec:
+    """The pretraining that makes the run's base (shared by every seed and method)."""
+    from vlmvac.student.pretrain import PretrainSpec
+
+    return PretrainSpec(
+        image_size=cfg.image_size, frames=cfg.pretrain_frames, epochs=cfg.pretrain_epochs
+    )
+
+
+def base_dir(cfg: RunConfig) -> Path:
+    """Where pretrained bases are cached."""
+    return Path(cfg.base_dir) if cfg.base_dir else cfg.storage / "base"
+
+
+def ensure_base(
+    cfg: RunConfig, progress: bool = False, log: Callable[[str], object] = print
+) -> Path | None:
+    """The built-in student's pretrained base, built and cached on first need (None: no base)."""
+    if cfg.student != "builtin" or cfg.base != "pretrained":
+        return None
+    from vlmvac.student.pretrain import ensure_base as ensure
+
+    return ensure(base_dir(cfg), base_spec(cfg), progress=progress, log=log)
+
+
+def make_student(cfg: RunConfig, cls: type[Student] | None = None) -> Student:
+    """The base student every method starts from (and cumulative restarts from each night)."""
+    return (cls or _class(cfg)).from_config(cfg)
+
+
+def checkpoint_path(cfg: RunConfig, day: int) -> Path:
+    """Where the student trained on the night after `day` is stored."""
+    return cfg.storage / "checkpoints" / cfg.run_id / f"day-{day}.pt"
+
+
+def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> Student:
+    """The student trained after `day` (the base student for day 0)."""
+    if day <= 0:
+        return make_student(cfg, cls)
+    path = checkpoint_path(cfg, day)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
+        )
+    return (cls or _class(cfg)).load(path, image_size=cfg.image_size, device=cfg.device)
+
+
+def save_student(student: Student, path: Path) -> None:
+    """Save atomically: a crash never leaves a half-written checkpoint."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}-{threading.get_ident()}.partial.pt")
+    student.save(tmp)
+    os.replace(tmp, path)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,6 +26,9 @@ from vlmvac.student.train import (
     train_loop,
 )
 from vlmvac.types import AVOID, SUCK, Detections, Label
+
+if TYPE_CHECKING:
+    from vlmvac.config import RunConfig
 
 FORMAT_VERSION = 2
 FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
@@ -302,11 +306,20 @@ class BuiltinStudent:
         )
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = None) -> BuiltinStudent:
-        """A student saved by `save`."""
+    def load(
+        cls,
+        path: str | Path,
+        *,
+        threads: int | None = None,
+        image_size: int | None = None,
+        device: str = "cpu",
+    ) -> BuiltinStudent:
+        """A student saved by `save`; it runs on the CPU whatever `device` says (that is YOLO's)."""
         d = torch.load(Path(path), map_location="cpu", weights_only=True)
         if d.get("format") != FORMAT_VERSION:
             raise ValueError(f"unsupported student file format {d.get('format')!r}")
+        if image_size is not None and int(d["image_size"]) != image_size:
+            raise ValueError(f"{path} was trained on {d['image_size']} px frames, not {image_size}")
         options = {k: v for k, v in d.get("options", {}).items() if k != "use_familiarity"}
         s = cls(int(d["image_size"]), threads=threads, **options)
         s.net.load_state_dict(d["state_dict"])
@@ -319,6 +332,16 @@ class BuiltinStudent:
                 {k: v.numpy() if hasattr(v, "numpy") else v for k, v in fam.items()}
             )
         return s
+
+    @classmethod
+    def from_config(cls, cfg: RunConfig) -> BuiltinStudent:
+        """The run's base: the pretrained base with fresh heads, or random init (`base=scratch`)."""
+        from vlmvac.student import ensure_base
+
+        path = ensure_base(cfg)
+        if path is None:
+            return cls(image_size=cfg.image_size, seed=cfg.seed)
+        return cls.from_base(path, cfg.image_size, seed=cfg.seed)
 
     @classmethod
     def from_base(

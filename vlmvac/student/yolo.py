@@ -17,13 +17,16 @@ import weakref
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from vlmvac.student.train import TrainStats
 from vlmvac.types import CLASS_NAMES, Detections, Label
+
+if TYPE_CHECKING:
+    from vlmvac.config import RunConfig
 
 log = logging.getLogger(__name__)
 
@@ -359,9 +362,15 @@ class YoloStudent:
                 yolo.ckpt = ckpt  # an empty ckpt makes the first fit rebuild the net from the seed
 
     @classmethod
+    def from_config(cls, cfg: RunConfig) -> YoloStudent:
+        """The run's base: the user's COCO weights with a new 2-class head, else yolov8n.yaml."""
+        return cls(weights=cfg.student_weights, image_size=cfg.image_size, device=cfg.device)
+
+    @classmethod
     def load(
         cls,
         path: str | Path,
+        *,
         image_size: int | None = None,
         device: str = "cpu",
         config_dir: Path | None = None,

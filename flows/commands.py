@@ -1,0 +1,208 @@
+"""What each `vlmvac` command does once its options are parsed: call the library, print."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from vlmvac.config import PAPER_METHODS
+
+
+def cmd_backfill(args: argparse.Namespace) -> int:
+    """vlmvac backfill: days 1..N of every method and seed, then the report."""
+    from flows.day import backfill
+    from vlmvac import report
+
+    cfg, t0 = args.config, time.perf_counter()
+    backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
+    print(report.render(cfg.storage, plots=not args.no_plots))
+    print(f"\nwall time {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """vlmvac demo: the paper's 9-day protocol on a small budget, then Table I."""
+    args.methods, args.seeds = list(PAPER_METHODS), [0]
+    print(
+        f"vlmvac demo: the paper's protocol (9 virtual days x {', '.join(PAPER_METHODS)}) on the "
+        f"synthetic world with a smaller budget, {args.epochs} epochs a night for every method "
+        f"(the paper: 100; `vlmvac reproduce` runs the full one); storage {args.config.storage}"
+    )
+    return cmd_backfill(args)
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """vlmvac reproduce: the paper's experiment, Table I beside the paper's numbers."""
+    import json
+
+    from flows.day import backfill
+    from vlmvac import report
+
+    cfg, methods = args.config, list(PAPER_METHODS)
+    if args.format == "table":
+        print(
+            f"vlmvac reproduce: the paper's protocol, {', '.join(methods)} x seeds "
+            f"{', '.join(map(str, args.seeds))}, {cfg.days} days, {cfg.epochs} epochs a night for "
+            f"every method, student {cfg.student} on {cfg.device}; storage {cfg.storage}"
+        )
+    t0 = time.perf_counter()
+    backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
+    rows = [r for r in report.load_metrics(cfg.storage) if r["seed"] in args.seeds]
+    rows = [r for r in rows if r["method"] in methods]
+    summary = report.summarize(rows, holdout=report.load_holdout(cfg.storage))
+    if args.format == "json":
+        report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
+        print(json.dumps(report.summary_json(summary, args.seeds)))
+        return 0
+    print(report.render(cfg.storage, plots=not args.no_plots))
+    print(f"\nwall time {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_pretrain(args: argparse.Namespace) -> int:
+    """vlmvac pretrain: build (or show) the built-in student's pretrained base."""
+    import json
+
+    from vlmvac.student import base_dir, ensure_base
+    from vlmvac.student.pretrain import base_cost
+
+    cfg = args.config
+    if cfg.base != "pretrained" or cfg.student != "builtin":
+        print("vlmvac pretrain: only the built-in student with --base pretrained has a base")
+        return 2
+    path = ensure_base(cfg, progress=sys.stderr.isatty())
+    print(f"base: {path}")
+    print(json.dumps(base_cost(path)))
+    print(f"(cached under {base_dir(cfg)}; its cost is never counted in a day's energy)")
+    return 0
+
+
+def cmd_day(args: argparse.Namespace) -> int:
+    """vlmvac day: one operating day of one run as a Prefect flow."""
+    from flows.day import operating_day
+
+    row = operating_day(args.config.to_dict(), args.day)
+    keys = ("run_id", "day", "f1", "queries", "frames", "train_samples", "energy_j")
+    print({k: row[k] for k in (*keys, "energy_source")})
+    return 0
+
+
+def cmd_cluster_eval(args: argparse.Namespace) -> int:
+    """vlmvac cluster-eval: the clustering study, printed and stored in the pool."""
+    import json
+
+    from vlmvac.cluster_eval import run_cluster_eval, store_cluster_eval
+    from vlmvac.pool.catalog import format_result
+
+    mosaics = args.storage / "report" / f"clusters-s{args.seed}"
+    res = run_cluster_eval(
+        frames=args.frames,
+        clusters=args.clusters,
+        seed=args.seed,
+        features=args.features,
+        progress=args.format == "table",
+        resnet50_weights=args.resnet50_weights,
+        mosaic_dir=mosaics,
+    )
+    rows = store_cluster_eval(args.storage, args.seed, res)
+    if args.format == "json":
+        keep = ("purity", "nmi", "ari")
+        features = {n: {k: m[k] for k in keep} for n, m in res["features"].items()}
+        print(json.dumps({"features": features}))
+        return 0
+    cols = ["feature", "purity", "weighted_purity", "nmi", "ari", "seconds"]
+    print(format_result(cols, [tuple(r[c] for c in cols) for r in rows], "table"))
+    print(
+        f"\n{res['frames']} frames, {res['clusters']} clusters, seed {args.seed}; "
+        f"stored in table cluster_eval; mosaics under {mosaics}"
+    )
+    return 0
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    """vlmvac predict: a day's student on image files, boxes printed and drawn."""
+    from vlmvac.predict import image_files, predict_files
+    from vlmvac.runs import run_config
+    from vlmvac.student import load_student
+    from vlmvac.types import CLASS_NAMES
+
+    cfg = run_config(args.storage, args.run)
+    student = load_student(cfg, args.day)
+    out_dir = args.out or args.storage / "predictions" / f"{args.run}-day-{args.day}"
+    for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
+        if p.detections is None:
+            print(f"{p.path}: skipped ({p.error})")
+            continue
+        dets = p.detections
+        keep = dets.scores >= args.threshold
+        confident = dets.max_score >= cfg.gate_threshold
+        gate = "confident" if confident else "uncertain: would ask the teacher"
+        n = int(keep.sum())
+        print(f"{p.path}: {n} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})")
+        for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
+            print(f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]")
+    print(f"drawn to {out_dir}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """vlmvac export: a day's replay buffer as a YOLO dataset."""
+    from vlmvac.export import export_buffer
+
+    data = export_buffer(args.storage, args.run, args.day, args.out)
+    print(f"wrote a YOLO dataset of {args.run} day {args.day}'s buffer: {data}")
+    print(f"train it with: yolo detect train data={data} model=yolov8n.yaml")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """vlmvac report: Table I, the per-day table and plots (and the HTML page)."""
+    from vlmvac import report
+    from vlmvac.pool.catalog import StorageError
+
+    try:
+        print(report.render(args.storage, plots=not args.no_plots))
+    except StorageError as e:
+        print(f"vlmvac report: {e}", file=sys.stderr)
+        return 2
+    if args.html:
+        from vlmvac.report_html import write_html
+
+        print(f"HTML report: {write_html(args.storage, args.html)}")
+    return 0
+
+
+def cmd_sql(args: argparse.Namespace) -> int:
+    """vlmvac sql: one read-only query over the pool."""
+    from vlmvac.pool.catalog import (
+        TRUNCATED_NOTE,
+        ReadOnlyQueryError,
+        StorageError,
+        format_result,
+        query_readonly,
+    )
+
+    try:
+        result = query_readonly(
+            args.storage, args.query, args.limit or None, args.timeout or None, args.memory_limit
+        )
+    except (ReadOnlyQueryError, StorageError) as e:
+        print(f"vlmvac sql: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # a user's SQL error is reported, not a traceback
+        print(f"vlmvac sql: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    cols, rows = result
+    print(format_result(cols, rows, args.format, truncated=result.truncated))
+    if result.truncated and args.format != "table":
+        print(f"vlmvac sql: {len(rows)} rows, {TRUNCATED_NOTE}", file=sys.stderr)
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """vlmvac serve: the nightly deployment on a cron schedule."""
+    from flows.serve import serve_nightly
+
+    serve_nightly(args.config, args.name, args.cron, args.port, start_server=not args.no_server)
+    return 0

@@ -1,0 +1,131 @@
+"""The command line's run options, generated from RunConfig's fields (help, type, default).
+
+Every field a user may set is an option; a bad name or range fails in `checked_config` with one
+line naming the valid values (exit status 2), before anything runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import typing
+from dataclasses import MISSING, fields
+
+from vlmvac.config import ConfigError, RunConfig
+
+# Fields that name one run: commands that run several (--methods x --seeds) set them per run.
+PER_RUN = ("method", "seed", "run_id")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that reports a bad command line in one line, with exit status 2."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _field_type(hint: typing.Any) -> type:
+    """`int` for `int | None`: what an option's text converts to."""
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    return args[0] if args else hint
+
+
+_FIELDS = {f.name: f for f in fields(RunConfig)}
+
+
+def _add_field(p: argparse.ArgumentParser, name: str, default: typing.Any = MISSING) -> None:
+    """The option of RunConfig field `name`, with the field's help, type and default."""
+    f = _FIELDS[name]
+    if default is MISSING:
+        default = f.default_factory() if f.default is MISSING else f.default
+    help_ = f.metadata["help"].replace("%", "%%")
+    if "(default:" not in help_:
+        help_ += f" (default: {default})"
+    kind = _field_type(typing.get_type_hints(RunConfig)[name])
+    p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=default, help=help_)
+
+
+def add_run_options(p: argparse.ArgumentParser, skip: tuple = (), **defaults) -> None:
+    """One option per RunConfig field but those in `skip`; main() builds the config from them."""
+    names = [name for name in _FIELDS if name not in skip]
+    for name in names:
+        _add_field(p, name, defaults.get(name, MISSING))
+    p.set_defaults(run_fields=names, parser=p)
+
+
+def add_storage(p: argparse.ArgumentParser) -> None:
+    """The --storage option alone, for commands that read a storage root."""
+    _add_field(p, "storage")
+
+
+def field_help(name: str) -> str:
+    """The help of RunConfig field `name`."""
+    return _FIELDS[name].metadata["help"]
+
+
+def config_from(args: argparse.Namespace) -> RunConfig:
+    """The run configuration the options describe; ConfigError naming what is wrong."""
+    d = {name: getattr(args, name) for name in args.run_fields}
+    if getattr(args, "protocol", None):
+        # demo/reproduce runs go to STORAGE/NAME; the pretrained base is shared at STORAGE/base
+        d["base_dir"] = d["base_dir"] or str(args.storage / "base")
+        d["storage"] = args.storage / args.protocol
+    return RunConfig.from_dict(d)
+
+
+def checked_config(args: argparse.Namespace) -> None:
+    """Set `args.config` for a command that runs days; a bad option exits as argparse does."""
+    if not getattr(args, "run_fields", None):
+        return
+    from vlmvac.frames import FrameSourceError, make_source
+
+    try:
+        cfg = args.config = config_from(args)
+        make_source(cfg.source)  # a frame folder that is not there fails now too
+    except ConfigError as e:
+        args.parser.error(f"argument --{e.field.replace('_', '-')}: {e}")
+    except FrameSourceError as e:
+        args.parser.error(f"argument --source: {e}")
+
+
+def add_workers(p: argparse.ArgumentParser) -> None:
+    """--workers: how many runs go side by side."""
+    default = min(2, os.cpu_count() or 1)
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default,
+        help="runs (method x seed) side by side, one torch thread each "
+        f"(default: {default}, one per core up to 2)",
+    )
+
+
+def csv_list(s: str, kind: type = str) -> list:
+    """The comma-separated values of `s`, each converted by `kind`."""
+    return [kind(x.strip()) for x in s.split(",") if x.strip()]
+
+
+def method_list(s: str) -> list[str]:
+    """Comma-separated method names, each one registered."""
+    from vlmvac.backends import STRATEGIES
+
+    names = csv_list(s)
+    bad = [m for m in names if m not in STRATEGIES]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {', '.join(bad)}; choose from {', '.join(STRATEGIES)}"
+        )
+    return names
+
+
+def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
+    """Options of the commands that run several runs side by side."""
+    p.add_argument(
+        "--seeds",
+        type=lambda s: csv_list(s, int),
+        default=csv_list(seeds, int),
+        help=f"comma-separated seeds (default: {seeds})",
+    )
+    p.add_argument("--force", action="store_true", help="redo days that already finished")
+    add_workers(p)
+    p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")

@@ -1,0 +1,86 @@
+"""The registries: each backend by name from a RunConfig, and every bad name or range refused."""
+
+from dataclasses import fields
+
+import pytest
+from openai_stub import OpenAIStub, Reply
+
+from vlmvac.backends import REGISTRIES, TEACHERS, build_backends
+from vlmvac.config import ConfigError, RunConfig
+from vlmvac.embed import make_embedder
+from vlmvac.teacher import CachedTeacher, OpenAIVLM, SimulatedGrounder, SimulatedVLM
+from vlmvac.world import make_frames
+
+
+def test_backends_are_built_from_the_config(tmp_path):
+    cfg = RunConfig(storage=tmp_path, seed=3, teacher_error_rate=0.1, embedder="tfidf")
+    b = build_backends(cfg)
+    assert isinstance(b.teacher, SimulatedVLM) and (b.teacher.seed, b.teacher.error_rate) == (
+        3,
+        0.1,
+    )
+    assert isinstance(b.grounder, SimulatedGrounder) and b.grounder.seed == 3
+    assert b.strategy.name == "replay" and b.student.__name__ == "BuiltinStudent"
+    assert b.embedder is make_embedder("tfidf")  # loaded once per process
+    assert b.pool.root == tmp_path and b.source.spec == "world"
+    fake = object()
+    assert build_backends(cfg, teacher=fake).teacher is fake
+    with pytest.raises(TypeError, match="no tutor"):
+        build_backends(cfg, tutor=fake)
+
+
+def test_openai_teacher_sits_behind_the_reply_cache(tmp_path):
+    frame = make_frames(0, "gray carpet", 1, 64)[0]
+    with OpenAIStub([Reply("nails, avoid, 2, wooden floor")]) as stub:
+        cfg = RunConfig(
+            storage=tmp_path,
+            teacher="openai",
+            teacher_base_url=stub.base_url,
+            teacher_model="gpt-4o-mini",
+            teacher_timeout_s=7.0,
+        )
+        t = TEACHERS["openai"](cfg, "sk-test-from-a-secret")
+        assert isinstance(t, CachedTeacher) and t.cache.root == tmp_path / "teacher_cache"
+        assert isinstance(t.teacher, OpenAIVLM) and t.teacher.timeout_s == 7.0
+        assert t.ask(frame).raw == "nails, avoid, 2, wooden floor" and t.ask(frame).cached
+        assert len(stub.requests) == 1 and stub.requests[0].body["model"] == "gpt-4o-mini"
+        assert stub.requests[0].headers["authorization"].endswith("sk-test-from-a-secret")
+
+
+def test_every_registry_checks_a_config_field():
+    assert set(REGISTRIES) <= {f.name for f in fields(RunConfig)}
+    cfg = RunConfig(method="vision-replay", grounder="owlv2", student="yolov8n", seed=2)
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(
+    "field, value, says",
+    [
+        ("method", "magic", "replay, naive, cumulative, random, balanced, vision-replay"),
+        ("teacher", "gpt5", "choose from simulated, openai"),
+        ("grounder", "yolo", "choose from simulated, owlvit, owlv2"),
+        ("embedder", "word2vec", "choose from minilm, tfidf, openai"),
+        ("student", "resnet", "choose from builtin, yolov8n"),
+        ("image_features", "sift", "choose from colour, student"),
+        ("source", "s3://bucket", "world, folder:PATH, video:PATH[@K] or rosbag:PATH"),
+        ("source", "rosbag:x.bag@0", "must be >= 1"),
+        ("ood_gate", "always", "choose from familiarity, none"),
+        ("device", "tpu", "choose from cpu, cuda"),
+        ("frames_per_day", 0, "frames_per_day must be >= 1, got 0"),
+        ("gate_threshold", 1.5, "must be >= 0.0 and <= 1.0"),
+        ("teacher_error_rate", 0.9, "<= 0.8"),
+        ("max_train_seconds", 0.0, "must be > 0.0"),
+        ("audit_fraction", -0.1, "must be >= 0.0"),
+        ("seed", -1, "must be >= 0"),
+        ("run_id", "../elsewhere", "letters, digits"),
+    ],
+)
+def test_a_bad_name_or_range_is_refused_in_one_line_naming_the_valid_values(field, value, says):
+    with pytest.raises(ConfigError) as e:
+        RunConfig(**{field: value})
+    assert e.value.field == field and says in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_config_may_leave_optional_values_unset():
+    cfg = RunConfig(max_queries_per_day=None, audit_fraction=None, max_train_seconds=None)
+    assert cfg.audit == 1.0 and RunConfig(teacher="openai").audit == 0.05

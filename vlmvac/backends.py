@@ -1,0 +1,173 @@
+"""What a run is built from, by name: one registry per kind of backend, and `Backends`.
+
+Each registry maps a name to a factory that builds the backend from a `RunConfig`; the keys are
+the only valid names (`RunConfig` checks its fields against them). A new backend is one class
+and one line here, e.g. `TEACHERS["mine"] = lambda cfg, api_key=None: MyTeacher()`.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+from vlmvac.config import ConfigError, RunConfig
+from vlmvac.embed import make_embedder
+from vlmvac.features import ColourTextureFeatures, StudentFeatures
+from vlmvac.frames import make_source, parse_source
+from vlmvac.replay import (
+    BalancedReplay,
+    ClusterReplay,
+    CumulativeLearning,
+    NaiveFineTuning,
+    RandomReplay,
+)
+from vlmvac.teacher import (
+    DEFAULT_MODEL,
+    CachedTeacher,
+    OpenAIVLM,
+    OwlViTGrounder,
+    ReplyCache,
+    SimulatedGrounder,
+    SimulatedVLM,
+)
+
+if TYPE_CHECKING:
+    from vlmvac.embed import Embedder
+    from vlmvac.features import ImageFeatures
+    from vlmvac.frames import FrameSource
+    from vlmvac.pool import Pool
+    from vlmvac.replay import Strategy
+    from vlmvac.student.base import Student
+    from vlmvac.teacher import Grounder, Teacher
+
+
+def _openai_teacher(cfg: RunConfig, api_key: str | None = None) -> Teacher:
+    """GPT-4o or any OpenAI-compatible VLM, behind the reply cache under the storage root."""
+    key = {"api_key": api_key} if api_key else {}
+    vlm = OpenAIVLM(cfg.teacher_model, cfg.teacher_base_url, timeout_s=cfg.teacher_timeout_s, **key)
+    return CachedTeacher(vlm, ReplyCache(cfg.storage / "teacher_cache"))
+
+
+def _owl_grounder(cfg: RunConfig) -> Grounder:
+    """OWL-ViT or OWLv2 (the weights say which) from `grounder_model`, a local path."""
+    return OwlViTGrounder(model_path=cfg.grounder_model or DEFAULT_MODEL)
+
+
+def _builtin_student() -> type[Student]:
+    from vlmvac.student.builtin import BuiltinStudent
+
+    return BuiltinStudent
+
+
+def _yolo_student() -> type[Student]:
+    from vlmvac.student.yolo import YoloStudent
+
+    return YoloStudent
+
+
+TEACHERS: dict[str, Callable[..., Teacher]] = {
+    "simulated": lambda cfg, api_key=None: SimulatedVLM(cfg.seed, cfg.teacher_error_rate),
+    "openai": _openai_teacher,
+}
+GROUNDERS: dict[str, Callable[[RunConfig], Grounder]] = {
+    "simulated": lambda cfg: SimulatedGrounder(seed=cfg.seed),
+    "owlvit": _owl_grounder,
+    "owlv2": _owl_grounder,
+}
+# Embedders load once per process; OpenAI vectors are cached under the storage root.
+EMBEDDERS: dict[str, Callable[[RunConfig], Embedder]] = {
+    "minilm": lambda cfg: make_embedder("minilm"),
+    "tfidf": lambda cfg: make_embedder("tfidf"),
+    "openai": lambda cfg: make_embedder(
+        "openai",
+        model=cfg.embedder_model,
+        base_url=cfg.teacher_base_url,
+        cache_dir=str(cfg.storage / "embed_cache"),
+    ),
+}
+# A student is its class (`from_config`, `load`); found on first use, so torch loads only then.
+STUDENTS: dict[str, Callable[[], type[Student]]] = {
+    "builtin": _builtin_student,
+    "yolov8n": _yolo_student,
+}
+STRATEGIES: dict[str, Callable[[RunConfig], Strategy]] = {
+    "replay": lambda cfg: ClusterReplay(cfg.buffer_size, cfg.n_clusters),
+    "naive": lambda cfg: NaiveFineTuning(),
+    "cumulative": lambda cfg: CumulativeLearning(),
+    "random": lambda cfg: RandomReplay(cfg.buffer_size),
+    "balanced": lambda cfg: BalancedReplay(cfg.buffer_size),
+    "vision-replay": lambda cfg: ClusterReplay(
+        cfg.buffer_size, cfg.n_clusters, name="vision-replay", features="image"
+    ),
+}
+# What vision-replay clusters, from the config and the student that gated the day.
+IMAGE_FEATURES: dict[str, Callable[[RunConfig, Any], ImageFeatures]] = {
+    "colour": lambda cfg, student: ColourTextureFeatures(),
+    "student": lambda cfg, student: StudentFeatures(student),
+}
+# The RunConfig field each registry checks.
+REGISTRIES: dict[str, dict[str, Any]] = {
+    "method": STRATEGIES,
+    "teacher": TEACHERS,
+    "grounder": GROUNDERS,
+    "embedder": EMBEDDERS,
+    "image_features": IMAGE_FEATURES,
+    "student": STUDENTS,
+}
+
+
+def lookup(registry: dict[str, Any], kind: str, name: str) -> Any:
+    """`registry[name]`, else a ValueError naming the valid choices."""
+    try:
+        return registry[name]
+    except KeyError:
+        raise ValueError(f"unknown {kind} {name!r}; choose from {', '.join(registry)}") from None
+
+
+def check_names(cfg: RunConfig) -> None:
+    """ConfigError unless every backend named in `cfg` is registered and its source spec parses."""
+    for name, registry in REGISTRIES.items():
+        try:
+            lookup(registry, name, getattr(cfg, name))
+        except ValueError as e:
+            raise ConfigError(name, str(e)) from None
+    try:  # the spec only: a folder may appear before the run starts
+        parse_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size)
+    except ValueError as e:
+        raise ConfigError("source", str(e)) from None
+
+
+@dataclass
+class Backends:
+    """Everything one operating day talks to; built once per day by `build_backends`."""
+
+    pool: Pool
+    source: FrameSource
+    student: type[Student]  # the class: `from_config(cfg)` makes a base, `load(path)` a checkpoint
+    teacher: Teacher
+    grounder: Grounder
+    embedder: Embedder
+    strategy: Strategy
+    image_features: Callable[[Any], ImageFeatures]  # from the day's gating student
+
+
+def build_backends(cfg: RunConfig, api_key: str | None = None, **given: Any) -> Backends:
+    """The run's backends from its config; those in `given` (e.g. a fake teacher) are used as is."""
+    from vlmvac.pool import Pool
+
+    unknown = set(given) - {f.name for f in fields(Backends)}
+    if unknown:
+        raise TypeError(f"Backends has no {', '.join(sorted(unknown))}")
+    make: dict[str, Callable[[], Any]] = {
+        "pool": lambda: Pool(cfg.storage),
+        "source": lambda: make_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size),
+        "student": lambda: STUDENTS[cfg.student](),
+        "teacher": lambda: TEACHERS[cfg.teacher](cfg, api_key),
+        "grounder": lambda: GROUNDERS[cfg.grounder](cfg),
+        "embedder": lambda: EMBEDDERS[cfg.embedder](cfg),
+        "strategy": lambda: STRATEGIES[cfg.method](cfg),
+        "image_features": lambda: functools.partial(IMAGE_FEATURES[cfg.image_features], cfg),
+    }
+    return Backends(**{k: given[k] if k in given else build() for k, build in make.items()})

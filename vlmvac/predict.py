@@ -1,0 +1,53 @@
+"""A stored student on image files: each file's detections, drawn to PNG beside the verdict."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from vlmvac.types import Detections
+
+if TYPE_CHECKING:
+    from vlmvac.student.base import Student
+
+
+@dataclass
+class Prediction:
+    """One image file: the student's detections, or why the file was skipped."""
+
+    path: Path
+    detections: Detections | None = None
+    error: str = ""
+
+
+def image_files(path: Path) -> list[Path]:
+    """`path` itself, or the image files under the folder `path` in name order."""
+    from vlmvac.frames import IMAGE_SUFFIXES
+
+    if not path.is_dir():
+        return [path]
+    return sorted(p for p in path.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def predict_files(
+    student: Student, paths: list[Path], out_dir: Path, threshold: float = 0.0
+) -> Iterator[Prediction]:
+    """Run `student` on each file and draw its boxes at or above `threshold` to out_dir/STEM.png."""
+    import cv2
+
+    from vlmvac.pool.images import CorruptImageError, decode_image_file
+    from vlmvac.report import draw_detections
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for path in paths:
+        try:
+            image = decode_image_file(path)
+        except CorruptImageError as e:
+            yield Prediction(path, error=str(e))
+            continue
+        dets = student.predict([image])[0]
+        drawn = draw_detections(image, dets, threshold)
+        cv2.imwrite(str(out_dir / f"{path.stem}.png"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+        yield Prediction(path, dets)

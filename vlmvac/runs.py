@@ -1,0 +1,42 @@
+"""The run registry: which runs exist under a storage root, their configs, and their progress."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from vlmvac.config import RunConfig
+from vlmvac.pool import Pool
+from vlmvac.pool.rows import run_keys, run_row
+from vlmvac.student import checkpoint_path
+
+
+def register_run(cfg: RunConfig, pool: Pool | None = None) -> None:
+    """Record the run's configuration (so `serve` and `report` can find it)."""
+    keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0)
+    (pool or Pool(cfg.storage)).write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
+
+
+def run_config(storage: Path, run_id: str) -> RunConfig:
+    """The configuration a run was registered with (its storage root is the one given)."""
+    rows = Pool(storage).read("runs", "run_id = ?", [run_id]).to_pylist()
+    if not rows:
+        raise LookupError(f"no run {run_id!r} under {storage}")
+    return RunConfig.from_dict({**json.loads(rows[-1]["config_json"]), "storage": storage})
+
+
+def day_done(cfg: RunConfig, day: int, pool: Pool | None = None) -> bool:
+    """Whether the day finished: its metrics row and its student checkpoint both exist."""
+    if not checkpoint_path(cfg, day).exists():
+        return False
+    where = "run_id = ? AND day = ?"
+    return (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).num_rows > 0
+
+
+def next_day(cfg: RunConfig) -> int:
+    """The first day of the run that has not finished (days run in order)."""
+    pool = Pool(cfg.storage)
+    day = 1
+    while day_done(cfg, day, pool):
+        day += 1
+    return day
