@@ -26,3 +26,9 @@ def test_round_trip_through_a_dict():
     back = Familiarity.from_dict(fam.to_dict())
     x = _cloud(10, 1.0, 5)
     np.testing.assert_array_equal(fam.factor(x), back.factor(x))
+
+
+def test_one_training_frame_makes_nothing_familiar():
+    fam = fit_familiarity(_cloud(1, 0.0, 0), None)
+    f = fam.factor(_cloud(5, 0.0, 1))
+    assert np.isfinite(f).all() and (f == 0.0).all()

@@ -210,3 +210,15 @@ def test_protocol_names_are_checked_when_the_config_is_made():
             RunConfig(**bad)
     with pytest.raises(ValueError, match="runs on the CPU"):
         RunConfig(device="cuda")
+
+
+def test_a_base_is_the_same_from_its_seed_whatever_the_global_rng():
+    from vlmvac.student.pretrain import pretrain
+
+    spec = PretrainSpec(image_size=64, frames=16, epochs=1)
+    torch.manual_seed(123)
+    a = pretrain(spec)["state_dict"]
+    torch.manual_seed(456)
+    b = pretrain(spec)["state_dict"]
+    for k in a:
+        assert torch.equal(a[k], b[k]), k

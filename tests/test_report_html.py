@@ -130,8 +130,12 @@ def test_eval_window_falls_back_to_the_days_run_so_far():
 
 def test_cli_writes_the_page_and_an_empty_storage_says_so(tmp_path, capsys):
     out = tmp_path / "out" / "report.html"
-    assert main(["report", "--storage", str(tmp_path / "none"), "--html", str(out)]) == 0
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["report", "--storage", str(empty), "--html", str(out)]) == 0
     assert "no daily_metrics" in out.read_text() and str(out) in capsys.readouterr().out
+    # a storage that does not exist is a typo: one line, exit 2, no page
+    assert main(["report", "--storage", str(tmp_path / "none"), "--html", str(out)]) == 2
     root = make_report_pool(tmp_path / "pool")
     assert main(["report", "--storage", str(root), "--no-plots", "--html", str(out)]) == 0
     assert 'id="table-one"' in out.read_text(encoding="utf-8")

@@ -63,5 +63,7 @@ def fit_familiarity(train: np.ndarray, held_out: np.ndarray | None, seed: int = 
         d2 = (z**2).sum(1, keepdims=True) - 2 * z @ z.T + (z**2).sum(1)[None]
         np.fill_diagonal(d2, np.inf)
         d = np.sqrt(np.maximum(d2.min(1), 0.0))
-    fam.tau = float(np.quantile(d, QUANTILE)) if len(d) else 1.0
+    d = d[np.isfinite(d)]
+    # No distance to learn from (a single training frame): nothing counts as familiar.
+    fam.tau = float(np.quantile(d, QUANTILE)) if len(d) else 0.0
     return fam
