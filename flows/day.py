@@ -9,12 +9,17 @@ from concurrent.futures import ThreadPoolExecutor
 
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
+from prefect.runtime import flow_run
 
+from vlmvac.artifacts import artifact_key
 from vlmvac.backends import build_backends
 from vlmvac.config import RunConfig
 from vlmvac.day import Day
 from vlmvac.runs import day_done, next_day
 from vlmvac.student import ensure_base
+
+from .artifacts import BackfillProgress, publish_day
+from .params import RunConfigModel, config_dict, run_config
 
 # Coarse tasks, one per step of `vlmvac.day.Day`: Prefect costs ~10 ms a task, so never one task
 # per frame. Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
@@ -22,9 +27,16 @@ _opts = dict(cache_policy=NO_CACHE, persist_result=False)
 ingest = task(Day.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts)
 gate = task(Day.gate, name="gate", **_opts)
 # A real teacher is a remote API: per-frame failures are recorded inside the task; the task
-# retries only when the whole step fails (e.g. the endpoint is down).
+# retries only when the whole step fails (e.g. the endpoint is down). The `teacher` tag lets a
+# Prefect concurrency limit cap the tasks that call it (`prefect concurrency-limit create teacher 2`).
+TEACHER_TAG = "teacher"
 query_teacher = task(
-    Day.query_teacher, name="query-teacher", retries=3, retry_delay_seconds=[10, 30, 90], **_opts
+    Day.query_teacher,
+    name="query-teacher",
+    retries=3,
+    retry_delay_seconds=[10, 30, 90],
+    tags=[TEACHER_TAG],
+    **_opts,
 )
 append_to_pool = task(
     Day.append_to_pool, name="append-to-pool", retries=2, retry_delay_seconds=2, **_opts
@@ -47,20 +59,39 @@ def _api_key(cfg: RunConfig) -> str | None:
     return Secret.load(cfg.teacher_api_key_secret).get()
 
 
-@flow(name="operating-day", flow_run_name="{config[run_id]}-day-{day}")
-def operating_day(config: dict, day: int) -> dict:
+def _day_name() -> str:
+    """operating-day runs: RUN-day-N."""
+    p = flow_run.parameters
+    return f"{run_config(p['config']).run_id}-day-{p['day']}"
+
+
+def _backfill_name() -> str:
+    """backfill runs: backfill-METHODS-sSEEDS-Nd, e.g. backfill-replay-naive-s0-1-9d."""
+    p = flow_run.parameters
+    seeds = "-".join(str(s) for s in p["seeds"])
+    return artifact_key("backfill", *p["methods"], f"s{seeds}", f"{p['days']}d")
+
+
+def _nightly_name() -> str:
+    """nightly runs: nightly-RUN."""
+    return f"nightly-{run_config(flow_run.parameters['config']).run_id}"
+
+
+@flow(name="operating-day", flow_run_name=_day_name)
+def operating_day(config: RunConfigModel, day: int) -> dict:
     """One day: ingest -> gate -> query teacher -> append to pool -> evaluate -> buffer -> fine-tune."""
-    cfg = RunConfig.from_dict(config)
-    d = Day.start(cfg, day, build_backends(cfg, api_key=_api_key(cfg)))
+    cfg = run_config(config)
+    d = Day.start(cfg, day, build_backends(cfg, api_key=_api_key(cfg)), progress=PROGRESS[0])
     ing = ingest(d)
     gated = gate(d, ing)
-    results = query_teacher(d, ing, gated)
+    results = query_teacher.with_options(timeout_seconds=cfg.query_timeout_s)(d, ing, gated)
     counts = append_to_pool(d, ing, gated, results)
     scores = evaluate(d, ing, gated, results)
     buf = build_buffer(d, gated.student)
-    trained = fine_tune(d, buf, gated.student)
+    trained = fine_tune.with_options(timeout_seconds=cfg.fine_tune_timeout_s)(d, buf, gated.student)
     evaluate_holdout(d, trained)
     row = record_metrics(d, ing, counts, scores, trained)
+    publish_day(cfg, row)
     get_run_logger().info(
         "%s day %d: F1 %.3f, %d/%d frames queried, %d trained, %.1f s training, %.0f J (%s)",
         cfg.run_id,
@@ -76,20 +107,28 @@ def operating_day(config: dict, day: int) -> dict:
     return row
 
 
-def _run_days(cfg: RunConfig, days: int, force: bool, logger) -> list[dict]:
+# Whether days draw their own progress bars (epochs, teacher queries); the CLI sets it on a TTY.
+PROGRESS = [False]
+
+
+def _run_days(
+    cfg: RunConfig, days: int, force: bool, logger, progress: BackfillProgress
+) -> list[dict]:
     """Days 1..days of one run, in order; finished days are skipped unless forced."""
     rows = []
     for day in range(1, days + 1):
         if not force and day_done(cfg, day):
             logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
+            progress.day_done(cfg.run_id, day, None)
             continue
         rows.append(operating_day(cfg.to_dict(), day))
+        progress.day_done(cfg.run_id, day, rows[-1])
     return rows
 
 
-@flow(name="backfill")
+@flow(name="backfill", flow_run_name=_backfill_name)
 def backfill(
-    config: dict,
+    config: RunConfigModel,
     days: int,
     methods: list[str],
     seeds: list[int],
@@ -101,6 +140,7 @@ def backfill(
     With workers > 1, that many runs go side by side (each in its own thread, one torch thread
     each): on a small CPU one bf16 training thread per core is the fastest layout.
     """
+    config = config_dict(config)
     runs = [
         RunConfig.from_dict(
             {
@@ -117,19 +157,26 @@ def backfill(
     logger = get_run_logger()  # worker threads have no flow context of their own
     if runs:  # every run starts from the same pretrained base: build it once, before fanning out
         ensure_base(runs[0], log=logger.info)
+    progress = BackfillProgress(flow_run.name or "backfill", len(runs) * days)
     if workers <= 1:
-        return [row for cfg in runs for row in _run_days(cfg, days, force, logger)]
-    # Cumulative trains on everything each night, so it is the longest run: start it first.
-    order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
-    with ThreadPoolExecutor(workers) as pool:
-        futures = {i: pool.submit(_run_days, runs[i], days, force, logger) for i in order}
-        return [row for i in range(len(runs)) for row in futures[i].result()]
+        rows = [row for cfg in runs for row in _run_days(cfg, days, force, logger, progress)]
+    else:
+        # Cumulative trains on everything each night, so it is the longest run: start it first.
+        order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
+        with ThreadPoolExecutor(workers) as pool:
+            futures = {
+                i: pool.submit(_run_days, runs[i], days, force, logger, progress) for i in order
+            }
+            rows = [row for i in range(len(runs)) for row in futures[i].result()]
+    if runs:
+        progress.finish(runs[0])
+    return rows
 
 
-@flow(name="nightly")
-def nightly(config: dict) -> dict:
+@flow(name="nightly", flow_run_name=_nightly_name)
+def nightly(config: RunConfigModel) -> dict:
     """The next unfinished day of a run: what the nightly deployment executes."""
-    cfg = RunConfig.from_dict(config)
+    cfg = run_config(config)
     return operating_day(cfg.to_dict(), next_day(cfg))
 
 

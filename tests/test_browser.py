@@ -58,15 +58,22 @@ def browser():
         b.close()
 
 
-def open_offline(browser, url: str, width: int = 1400, height: int = 1000):
-    """A page at url whose every other request is recorded and refused: (page, requests)."""
+def open_offline(
+    browser, url: str, width: int = 1400, height: int = 1000, allow_loopback: bool = False
+):
+    """A page at url whose every other request is recorded and refused: (page, requests).
+
+    With allow_loopback, requests to loopback go through (a local server's page and its API);
+    every other one is still recorded and refused.
+    """
     context = browser.new_context(viewport={"width": width, "height": height})
     requests: list[str] = []
     page = context.new_page()
     page.on("request", lambda r: requests.append(r.url))
 
     def guard(route):
-        if route.request.url == url:
+        u = route.request.url
+        if u == url or (allow_loopback and not _leaves_loopback(u)):
             route.continue_()
         else:
             route.abort()  # recorded by the request listener above

@@ -100,6 +100,11 @@ class RunConfig:
         0.03, "simulated teacher: fraction of wrong answers", ge=0.0, le=0.8
     )
     teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1)
+    query_timeout_s: float | None = _opt(
+        None,
+        "under Prefect, the query-teacher step fails after this many seconds (default: no limit)",
+        gt=0.0,
+    )
     max_queries_per_day: int | None = _opt(
         None,
         "teacher budget per day; uncertain frames beyond it are recorded as deferred",
@@ -177,6 +182,12 @@ class RunConfig:
         None,
         "cap on training time per night (seconds); off by default because a wall-clock cap "
         "gives methods unequal budgets and breaks comparability",
+        gt=0.0,
+    )
+    fine_tune_timeout_s: float | None = _opt(
+        None,
+        "under Prefect, the fine-tune step fails after this many seconds (default: no limit); "
+        "unlike --max-train-seconds it never shortens training, it fails the day",
         gt=0.0,
     )
     energy_idle_s: float = _opt(

@@ -1,0 +1,69 @@
+"""Prefect artifacts of days and backfills, and the progress of a backfill (UI and terminal).
+
+The content is built by `vlmvac.artifacts`; this module only hands it to Prefect. An artifact
+that cannot be written is logged, never fails a day whose data is already stored.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+
+from prefect import get_run_logger
+from prefect.artifacts import (
+    create_markdown_artifact,
+    create_progress_artifact,
+    create_table_artifact,
+    update_progress_artifact,
+)
+
+from vlmvac.artifacts import artifact_key, day_keys, day_markdown, day_table, final_markdown
+from vlmvac.config import RunConfig
+
+# Terminal listeners (the CLI's progress display): called with (run_id, day, row or None when the
+# day was already done) after each day of a backfill.
+DayListener = Callable[[str, int, "dict | None"], None]
+LISTENERS: list[DayListener] = []
+
+
+def publish_day(cfg: RunConfig, row: dict) -> None:
+    """The day's table and markdown artifacts, keyed by run and day."""
+    keys, title = day_keys(cfg.run_id, row["day"]), f"{cfg.run_id} day {row['day']}"
+    try:
+        create_table_artifact(day_table(row), key=keys["table"], description=f"{title}: metrics")
+        create_markdown_artifact(
+            day_markdown(cfg.storage, row),
+            key=keys["markdown"],
+            description=f"{title}: F1, query share, cost and Table I so far",
+        )
+    except Exception as e:  # the day's rows are stored; the UI page is a view of them
+        get_run_logger().warning("%s: artifacts not written (%s: %s)", title, type(e).__name__, e)
+
+
+class BackfillProgress:
+    """A progress artifact over runs x days, updated as days finish (thread-safe)."""
+
+    def __init__(self, name: str, total: int):
+        self.name, self.total, self.done = name, max(1, total), 0
+        self._lock = threading.Lock()
+        self.key = artifact_key(name, "progress")
+        self.id = create_progress_artifact(0.0, key=self.key, description=self._text())
+
+    def _text(self) -> str:
+        return f"{self.name}: {self.done} of {self.total} run-days done"
+
+    def day_done(self, run_id: str, day: int, row: dict | None) -> None:
+        """One more day of a run finished (row None: it was already done)."""
+        with self._lock:
+            self.done += 1
+            update_progress_artifact(self.id, 100.0 * self.done / self.total, self._text())
+        for listen in LISTENERS:
+            listen(run_id, day, row)
+
+    def finish(self, cfg: RunConfig) -> None:
+        """The final markdown artifact with the whole Table I."""
+        create_markdown_artifact(
+            final_markdown(cfg.storage, self.name),
+            key=artifact_key(self.name, "table-one"),
+            description=f"{self.name}: Table I",
+        )

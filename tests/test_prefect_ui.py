@@ -1,0 +1,127 @@
+"""A 2-day backfill against a real `prefect server start` on loopback: its artifacts through the
+API, and a day's artifact page in the Prefect UI in the system Chromium.
+
+Set VLMVAC_SCREENSHOT_DIR to keep the screenshot (how docs/img/prefect-ui.png is made).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from test_browser import CHROMIUM, _leaves_loopback, browser, open_offline  # noqa: F401
+from tiny import tiny_config
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """A real Prefect server on a free loopback port, stopped at the end: its base URL."""
+    home, port = tmp_path_factory.mktemp("prefect-server"), _free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_API_URL": f"{url}/api"}
+    env.pop("PREFECT_API_URL", None)
+    cmd = [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1"]
+    log = open(home / "server.log", "wb")  # noqa: SIM115  (closed below)
+    proc = subprocess.Popen([*cmd, "--port", str(port)], env=env, stdout=log, stderr=log)
+    try:
+        for _ in range(180):
+            if proc.poll() is not None:
+                pytest.fail(f"prefect server exited: {(home / 'server.log').read_text()[-2000:]}")
+            try:
+                urllib.request.urlopen(f"{url}/api/health", timeout=2)
+                break
+            except OSError:
+                time.sleep(1)
+        else:
+            pytest.fail("prefect server not healthy in 180 s")
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def backfilled(server, tmp_path_factory):
+    """A 2-day replay backfill run against the server: (server URL, its artifacts)."""
+    from prefect.client.orchestration import get_client
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    from flows.day import backfill
+
+    cfg = tiny_config(tmp_path_factory.mktemp("storage"), holdout_frames=4)
+    with temporary_settings({PREFECT_API_URL: f"{server}/api"}):
+        rows = backfill(cfg.to_dict(), days=2, methods=["replay"], seeds=[0])
+        with get_client(sync_client=True) as client:
+            artifacts = client.read_artifacts()
+    assert [r["day"] for r in rows] == [1, 2]
+    return server, artifacts
+
+
+def test_each_day_has_its_artifacts_and_the_backfill_its_progress(backfilled):
+    _, artifacts = backfilled
+    by_key = {a.key: a for a in artifacts if a.key}
+    for day in (1, 2):
+        table = by_key[f"replay-s0-day-{day}-metrics"]
+        assert table.type == "table"
+        assert '"f1"' in str(table.data) or "'f1'" in str(table.data)
+        md = by_key[f"replay-s0-day-{day}-report"]
+        assert md.type == "markdown"
+        assert "F1" in md.data and "data:image/png;base64," in md.data
+        assert f"replay-s0 day {day}" in md.data
+    progress = by_key["backfill-replay-s0-2d-progress"]
+    assert progress.type == "progress" and float(progress.data) == 100.0
+    final = by_key["backfill-replay-s0-2d-table-one"]
+    assert final.type == "markdown" and "Table I" in final.data and "| replay |" in final.data
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium binary (see tests/test_browser.py)")
+def test_a_days_artifact_page_in_the_prefect_ui(backfilled, browser, tmp_path):  # noqa: F811
+    from playwright.sync_api import expect
+
+    server, artifacts = backfilled
+    md = next(a for a in artifacts if a.key == "replay-s0-day-2-report")
+    page, requests = open_offline(
+        browser, f"{server}/artifacts/artifact/{md.id}", allow_loopback=True
+    )
+    skip = page.get_by_role("button", name="Skip")
+    try:  # a fresh profile's first page may be covered by "Join the Prefect Community"
+        skip.wait_for(timeout=5000)
+        skip.click()
+    except Exception:
+        pass
+    f1 = page.locator("th", has_text="F1").first
+    expect(f1).to_be_visible(timeout=30_000)
+    cell = page.locator("td").first
+    expect(cell).to_be_visible()
+    plot = page.locator('img[src^="data:image/png;base64,"]').first
+    plot.scroll_into_view_if_needed()
+    expect(plot).to_be_visible()
+    assert plot.evaluate("i => i.complete && i.naturalWidth > 0")
+    page.locator("h1").first.scroll_into_view_if_needed()
+    shot = tmp_path / "prefect-ui.png"
+    page.screenshot(path=str(shot))
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [u for u in requests if _leaves_loopback(u)] == [], "requests left loopback"
+    if keep := os.environ.get("VLMVAC_SCREENSHOT_DIR"):
+        from PIL import Image
+
+        Path(keep).mkdir(parents=True, exist_ok=True)
+        small = Image.open(shot).convert("RGB").quantize(256, method=Image.Quantize.FASTOCTREE)
+        small.save(Path(keep) / "prefect-ui.png", optimize=True)
+    page.close()
