@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
-from flows.commands import (
+from vlmvac.config import PAPER_METHODS
+
+# `from .` runs flows/__init__.py first: it sets Prefect's offline environment before prefect loads.
+from .commands import (
     cmd_backfill,
     cmd_cluster_eval,
     cmd_day,
@@ -26,7 +28,7 @@ from flows.commands import (
     cmd_serve,
     cmd_sql,
 )
-from flows.options import (
+from .options import (
     PER_RUN,
     Parser,
     add_run_options,
@@ -38,7 +40,6 @@ from flows.options import (
     field_help,
     method_list,
 )
-from vlmvac.config import PAPER_METHODS
 
 DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
 

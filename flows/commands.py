@@ -11,8 +11,9 @@ from vlmvac.config import PAPER_METHODS
 
 def cmd_backfill(args: argparse.Namespace) -> int:
     """vlmvac backfill: days 1..N of every method and seed, then the report."""
-    from flows.day import backfill
     from vlmvac import report
+
+    from .day import backfill
 
     cfg, t0 = args.config, time.perf_counter()
     backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
@@ -36,8 +37,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     """vlmvac reproduce: the paper's experiment, Table I beside the paper's numbers."""
     import json
 
-    from flows.day import backfill
     from vlmvac import report
+
+    from .day import backfill
 
     cfg, methods = args.config, list(PAPER_METHODS)
     if args.format == "table":
@@ -80,7 +82,7 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 
 def cmd_day(args: argparse.Namespace) -> int:
     """vlmvac day: one operating day of one run as a Prefect flow."""
-    from flows.day import operating_day
+    from .day import operating_day
 
     row = operating_day(args.config.to_dict(), args.day)
     keys = ("run_id", "day", "f1", "queries", "frames", "train_samples", "energy_j")
@@ -202,7 +204,7 @@ def cmd_sql(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """vlmvac serve: the nightly deployment on a cron schedule."""
-    from flows.serve import serve_nightly
+    from .serve import serve_nightly
 
     serve_nightly(args.config, args.name, args.cron, args.port, start_server=not args.no_server)
     return 0

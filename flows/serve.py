@@ -50,7 +50,7 @@ def serve_nightly(cfg: RunConfig, name: str, cron: str, port: int, start_server:
                 "note: PREFECT_API_URL is not set; cron schedules only fire against a real "
                 "`prefect server start` (the temporary server stores them but never runs them)."
             )
-    from flows.day import nightly
+    from .day import nightly
 
     print(
         f"serving deployment 'nightly/{name}' on cron '{cron}' for run {cfg.run_id}: "

@@ -1,0 +1,62 @@
+"""The installed packages: `vlmvac` and `vlmvac_flows` (the flows/ folder), never a top-level
+`flows` that would clash with a Prefect project's own flows/ folder."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_package_is_listed_in_pyproject():
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "vlmvac").rglob("__init__.py")
+    }
+    assert found | {"vlmvac_flows"} == listed
+
+
+def test_the_wheel_installs_vlmvac_flows_and_no_flows(tmp_path):
+    wheels, site, elsewhere = tmp_path / "wheels", tmp_path / "site", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    build = [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(ROOT)]
+    subprocess.run(build, check=True, cwd=tmp_path)
+    (wheel,) = wheels.glob("vlmvac-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "vlmvac_flows/cli.py" in names and "vlmvac/day.py" in names
+    assert not [n for n in names if n.startswith("flows/")]
+    assert (
+        "vlmvac = vlmvac_flows.cli:main"
+        in zipfile.ZipFile(wheel)
+        .read(next(n for n in names if n.endswith("entry_points.txt")))
+        .decode()
+    )
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True)
+
+    def run(code: str, *flags: str) -> subprocess.CompletedProcess:
+        env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+        cmd = [sys.executable, *flags, "-c", code]
+        return subprocess.run(cmd, cwd=elsewhere, env=env, capture_output=True, text=True)
+
+    # -S: only the wheel's files, not this environment's own (editable) install of the repo
+    assert run("import vlmvac_flows", "-S").returncode == 0
+    assert "No module named 'flows'" in run("import flows", "-S").stderr
+    ok = run("from vlmvac_flows.cli import build_parser; build_parser().parse_args(['report'])")
+    assert ok.returncode == 0, ok.stderr
+
+
+def test_python_m_flows_cli_runs_in_the_repo():
+    out = subprocess.run(
+        [sys.executable, "-m", "flows.cli", "--help"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0 and "usage: vlmvac" in out.stdout, out.stderr
