@@ -40,6 +40,7 @@ from .options import (
     field_help,
     method_list,
 )
+from .terminal import add_verbosity, configure
 
 DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
 
@@ -233,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_run_options(s, skip=("days",))
     s.set_defaults(func=cmd_serve)
+    for command in sub.choices.values():
+        add_verbosity(command)
     return p
 
 
@@ -240,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `vlmvac` console script."""
     args = build_parser().parse_args(argv)
     checked_config(args)  # every name and range, before anything is written
+    args.progress = configure(args)  # before prefect is imported
     return args.func(args)
 
 

@@ -8,18 +8,45 @@ import time
 
 from vlmvac.config import PAPER_METHODS
 
+from .terminal import rich_wanted, runs_progress
+
 
 def cmd_backfill(args: argparse.Namespace) -> int:
     """vlmvac backfill: days 1..N of every method and seed, then the report."""
-    from vlmvac import report
 
     from .day import backfill
 
     cfg, t0 = args.config, time.perf_counter()
-    backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
-    print(report.render(cfg.storage, plots=not args.no_plots))
+    total = len(args.methods) * len(args.seeds) * cfg.days
+    with runs_progress(total, getattr(args, "progress", False)):
+        backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
+    _print_report(cfg.storage, not args.no_plots)
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+def _print_report(storage, plots: bool) -> None:
+    """The text report: rich tables on a terminal, plain text when piped."""
+    from vlmvac import report
+
+    if not rich_wanted("table"):
+        print(report.render(storage, plots=plots))
+        return
+    from vlmvac.pool.catalog import check_storage
+
+    from .terminal import print_rich_table
+
+    rows = report.load_metrics(check_storage(storage))
+    if not rows:
+        print(report.render(storage, plots=plots))
+        return
+    summary = report.summarize(rows, holdout=report.load_holdout(storage))
+    header, body = report.table_one_rows(summary)
+    print_rich_table(header, body, "Table I (mean over days 4-9; +-std across seeds)")
+    print(report.budget_line(storage))
+    print_rich_table(report.PER_DAY_HEADER, report.per_day_rows(rows), "Per day (mean over seeds)")
+    if plots:
+        print("plots: " + ", ".join(str(p) for p in report.plot(rows, storage / "report")))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -49,7 +76,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             f"every method, student {cfg.student} on {cfg.device}; storage {cfg.storage}"
         )
     t0 = time.perf_counter()
-    backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
+    with runs_progress(len(methods) * len(args.seeds) * cfg.days, getattr(args, "progress", False)):
+        backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
     rows = [r for r in report.load_metrics(cfg.storage) if r["seed"] in args.seeds]
     rows = [r for r in rows if r["method"] in methods]
     summary = report.summarize(rows, holdout=report.load_holdout(cfg.storage))
@@ -57,7 +85,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
         print(json.dumps(report.summary_json(summary, args.seeds)))
         return 0
-    print(report.render(cfg.storage, plots=not args.no_plots))
+    _print_report(cfg.storage, not args.no_plots)
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return 0
 
@@ -160,11 +188,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """vlmvac report: Table I, the per-day table and plots (and the HTML page)."""
-    from vlmvac import report
     from vlmvac.pool.catalog import StorageError
 
     try:
-        print(report.render(args.storage, plots=not args.no_plots))
+        _print_report(args.storage, not args.no_plots)
     except StorageError as e:
         print(f"vlmvac report: {e}", file=sys.stderr)
         return 2
@@ -196,6 +223,13 @@ def cmd_sql(args: argparse.Namespace) -> int:
         print(f"vlmvac sql: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
     cols, rows = result
+    if rich_wanted(args.format):
+        from .terminal import print_rich_table
+
+        print_rich_table(list(cols), [list(r) for r in rows])
+        if result.truncated:
+            print(f"{len(rows)} rows, {TRUNCATED_NOTE}")
+        return 0
     print(format_result(cols, rows, args.format, truncated=result.truncated))
     if result.truncated and args.format != "table":
         print(f"vlmvac sql: {len(rows)} rows, {TRUNCATED_NOTE}", file=sys.stderr)

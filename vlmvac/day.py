@@ -156,7 +156,7 @@ class Day:
         if not asked and not audits:
             return []
         teacher, grounder = self.backends.teacher, self.backends.grounder
-        kw = {"concurrency": self.cfg.teacher_concurrency}
+        kw = {"concurrency": self.cfg.teacher_concurrency, "progress": self.progress}
         budget = self.cfg.max_queries_per_day
         return query_frames(asked, teacher, grounder, max_queries=budget, **kw) + (
             query_frames(audits, teacher, grounder, **kw) if audits else []

@@ -135,6 +135,11 @@ def _fmt(c) -> str:
 
 def table_one(summary: list[dict]) -> str:
     """The paper's Table I: F1 over days 4-9, energy per day, query % per 3-day block."""
+    return format_table(*table_one_rows(summary))
+
+
+def table_one_rows(summary: list[dict]) -> tuple[list[str], list[list]]:
+    """Table I's header and rows (see `table_one`)."""
     header = [
         "method",
         "seeds",
@@ -176,7 +181,7 @@ def table_one(summary: list[dict]) -> str:
         ]
         for s in summary
     ]
-    return format_table(header, rows)
+    return header, rows
 
 
 PER_DAY_HEADER = [

@@ -199,7 +199,7 @@ def train_loop(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=total, desc="student fit", unit="step")
+        bar = tqdm(total=total, desc="student fit", unit="step", leave=False)
     net.train()
     step = done_epochs = 0
     recent: list[float] = []

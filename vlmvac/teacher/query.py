@@ -115,7 +115,7 @@ def query_frames(
     if progress and n_ask:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_ask, desc="teacher", unit="frame")
+        bar = tqdm(total=n_ask, desc="teacher", unit="frame", leave=False)
     try:
         with ThreadPoolExecutor(max_workers=min(concurrency, max(n_ask, 1))) as pool:
             pending: dict[Future, int] = {

@@ -1,0 +1,96 @@
+"""The terminal: one progress display on a TTY, quiet when piped, Prefect's state lines off.
+
+Prefect's console handler shows warnings and errors only unless `-v`; its API handler, so the UI,
+still gets every line. Must run before prefect is imported (it reads its logging config then).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+def add_verbosity(p: argparse.ArgumentParser) -> None:
+    """-q/--quiet and -v/--verbose."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress display, Prefect errors only"
+    )
+    g.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="Prefect's flow and task state lines on the console too (always in the UI)",
+    )
+
+
+def configure(args: argparse.Namespace) -> bool:
+    """Set the console's Prefect log level from -q/-v; True when progress bars are drawn."""
+    verbose, quiet = getattr(args, "verbose", False), getattr(args, "quiet", False)
+    level = "INFO" if verbose else "ERROR" if quiet else "WARNING"
+    if verbose or quiet:
+        os.environ["PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"] = level
+    else:  # a user's own setting stands
+        os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", level)
+    if "prefect" in sys.modules:  # imported already (in-process callers, tests): set it now
+        import logging
+
+        from prefect.logging.handlers import PrefectConsoleHandler
+
+        for h in logging.getLogger("prefect").handlers:
+            if isinstance(h, PrefectConsoleHandler):
+                h.setLevel(os.environ["PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"])
+    return not quiet and sys.stderr.isatty()
+
+
+@contextmanager
+def runs_progress(total: int, enabled: bool) -> Iterator[None]:
+    """A runs x days bar over a backfill (days skipped as done count too), on stderr."""
+    if not enabled:
+        yield
+        return
+    from tqdm import tqdm
+
+    from .artifacts import LISTENERS
+    from .day import PROGRESS
+
+    bar = tqdm(total=total, desc="run-days", unit="day", position=0, dynamic_ncols=True)
+
+    def listen(run_id: str, day: int, row: dict | None) -> None:
+        f1 = row.get("f1") if row else None
+        bar.set_postfix_str(f"{run_id} day {day}" + (f" F1 {f1:.3f}" if f1 is not None else ""))
+        bar.update(1)
+
+    LISTENERS.append(listen)
+    PROGRESS[0] = True
+    try:
+        yield
+    finally:
+        PROGRESS[0] = False
+        LISTENERS.remove(listen)
+        bar.close()
+
+
+def rich_wanted(fmt: str) -> bool:
+    """Rich tables for the `table` format on a terminal; plain text when piped or asked."""
+    return fmt == "table" and sys.stdout.isatty() and os.environ.get("TERM") != "dumb"
+
+
+def print_rich_table(header: list[str], rows: list[list], title: str = "") -> None:
+    """One rich table on stdout; numbers right-aligned, as the plain tables print them."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from vlmvac.report import _fmt
+
+    t = Table(title=title or None, title_justify="left", header_style="bold")
+    for i, h in enumerate(header):
+        numeric = rows and all(isinstance(r[i], (int, float)) or r[i] is None for r in rows)
+        # the first column names the row (method, run): never wrapped
+        t.add_column(str(h), justify="right" if numeric else "left", no_wrap=i == 0)
+    for r in rows:
+        t.add_row(*(_fmt(c) for c in r))
+    Console().print(t)

@@ -1,0 +1,88 @@
+"""The terminal: Prefect's state lines off unless -v, rich tables only on a terminal; the typed
+flow parameter."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from report_pool import make_report_pool
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--frames-per-day", "6", "--image-size", "64", "--epochs", "1", "--threads", "1"]
+TINY += [
+    "--embedder",
+    "tfidf",
+    "--holdout-frames",
+    "0",
+    "--energy-idle-s",
+    "0",
+    "--base",
+    "scratch",
+]
+
+
+def _day(storage: Path, *flags: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_LOGGING")}
+    cmd = [sys.executable, "-m", "flows.cli", "day", "--day", "1", *TINY, *flags]
+    return subprocess.run(
+        [*cmd, "--storage", str(storage)], cwd=ROOT, env=env, capture_output=True, text=True
+    )
+
+
+def test_prefect_state_lines_only_with_verbose(tmp_path):
+    quiet = _day(tmp_path / "a")
+    assert quiet.returncode == 0, quiet.stderr[-2000:]
+    assert "'f1'" in quiet.stdout
+    assert "Task run" not in quiet.stderr and "Finished in state" not in quiet.stderr
+    assert "student fit" not in quiet.stderr  # no progress bars when piped
+    loud = _day(tmp_path / "b", "-v")
+    assert loud.returncode == 0, loud.stderr[-2000:]
+    assert "Finished in state Completed" in loud.stderr
+
+
+def test_sql_and_report_are_rich_tables_on_a_terminal_and_plain_when_piped(
+    tmp_path, capsys, monkeypatch
+):
+    from flows import terminal
+    from flows.cli import main
+
+    root = make_report_pool(tmp_path / "pool")
+    query = ["sql", "SELECT method, day, f1 FROM daily_metrics ORDER BY 1, 2", "--storage"]
+    assert main([*query, str(root)]) == 0
+    plain = capsys.readouterr().out
+    assert plain.splitlines()[0].split() == ["method", "day", "f1"] and "┃" not in plain
+    monkeypatch.setenv("COLUMNS", "240")
+    monkeypatch.setattr(terminal, "rich_wanted", lambda fmt: fmt == "table")
+    monkeypatch.setattr("flows.commands.rich_wanted", terminal.rich_wanted)
+    assert main([*query, str(root)]) == 0
+    assert "┃ method ┃" in capsys.readouterr().out.replace("  ", " ")
+    assert main([*query, str(root), "--format", "csv"]) == 0
+    assert capsys.readouterr().out.startswith("method,day,f1\n")
+    assert main(["report", "--storage", str(root), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "Table I" in out and "┃" in out and "replay" in out
+
+
+def test_the_config_parameter_is_a_form_that_refuses_unknown_keys_and_bad_values():
+    from pydantic import ValidationError
+
+    from flows.day import backfill, operating_day
+    from flows.params import RunConfigModel
+
+    schema = RunConfigModel.model_json_schema()
+    assert schema["additionalProperties"] is False
+    gate = schema["properties"]["gate_threshold"]
+    assert gate["maximum"] == 1.0 and "teacher" in gate["description"]
+    assert schema["properties"]["base"]["enum"] == ["pretrained", "scratch"]
+    for bad in ({"nope": 1}, {"epochs": -1}, {"method": "nope"}, {"base": "x"}):
+        with pytest.raises(ValidationError):
+            RunConfigModel(**bad)
+    for f in (operating_day, backfill):
+        props = f.parameters.model_dump()["properties"]
+        assert (
+            props["config"].get("$ref", "").endswith("RunConfigModel") or "allOf" in props["config"]
+        )
