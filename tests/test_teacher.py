@@ -381,4 +381,5 @@ def test_query_frames_records_garbage_and_failures_without_raising() -> None:
 
 def test_query_frames_shows_progress(capsys) -> None:
     query_frames(world_frames(3), SimulatedVLM(), SimulatedGrounder(), progress=True)
-    assert "3/3" in capsys.readouterr().err
+    err = capsys.readouterr().err  # the bar is drawn, then cleared (leave=False): no lines left
+    assert "teacher:" in err and "/3" in err
