@@ -15,10 +15,22 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     from vlmvac import report
 
     cfg, t0 = args.config, time.perf_counter()
-    backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
+    rows = backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
     print(report.render(cfg.storage, plots=not args.no_plots))
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
-    return 0
+    return _not_done(rows)
+
+
+def _not_done(rows: list[dict]) -> int:
+    """1 (with one line each on stderr) when a day ran with failed teacher requests, else 0."""
+    bad = [r for r in rows if r.get("failed")]
+    for r in bad:
+        print(
+            f"vlmvac: {r['run_id']} day {r['day']}: {r['failed']} teacher request(s) failed; "
+            "the day is not done, run it again to ask them",
+            file=sys.stderr,
+        )
+    return 1 if bad else 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -83,9 +95,9 @@ def cmd_day(args: argparse.Namespace) -> int:
     from flows.day import operating_day
 
     row = operating_day(args.config.to_dict(), args.day)
-    keys = ("run_id", "day", "f1", "queries", "frames", "train_samples", "energy_j")
+    keys = ("run_id", "day", "f1", "queries", "failed", "frames", "train_samples", "energy_j")
     print({k: row[k] for k in (*keys, "energy_source")})
-    return 0
+    return _not_done([row])
 
 
 def cmd_cluster_eval(args: argparse.Namespace) -> int:

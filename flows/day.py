@@ -15,16 +15,35 @@ from vlmvac.config import RunConfig
 from vlmvac.day import Day
 from vlmvac.runs import day_done, next_day
 from vlmvac.student import ensure_base
+from vlmvac.teacher.base import TeacherUnavailable
 
 # Coarse tasks, one per step of `vlmvac.day.Day`: Prefect costs ~10 ms a task, so never one task
 # per frame. Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
 _opts = dict(cache_policy=NO_CACHE, persist_result=False)
 ingest = task(Day.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts)
 gate = task(Day.gate, name="gate", **_opts)
-# A real teacher is a remote API: per-frame failures are recorded inside the task; the task
-# retries only when the whole step fails (e.g. the endpoint is down).
+
+
+def _transient(task, task_run, state) -> bool:
+    """Retry query-teacher only when its failure may pass (timeouts, 429, 5xx), never a bad key."""
+    try:
+        state.result()
+    except TeacherUnavailable as e:
+        return e.transient
+    except Exception:
+        return True
+    return False
+
+
+# A real teacher is a remote API: per-frame failures are recorded inside the task (the client
+# already retried each request); the task retries only when the whole step failed transiently.
 query_teacher = task(
-    Day.query_teacher, name="query-teacher", retries=3, retry_delay_seconds=[10, 30, 90], **_opts
+    Day.query_teacher,
+    name="query-teacher",
+    retries=2,
+    retry_delay_seconds=[10, 30],
+    retry_condition_fn=_transient,
+    **_opts,
 )
 append_to_pool = task(
     Day.append_to_pool, name="append-to-pool", retries=2, retry_delay_seconds=2, **_opts
@@ -77,13 +96,26 @@ def operating_day(config: dict, day: int) -> dict:
 
 
 def _run_days(cfg: RunConfig, days: int, force: bool, logger) -> list[dict]:
-    """Days 1..days of one run, in order; finished days are skipped unless forced."""
+    """Days 1..days of one run, in order; finished days are skipped unless forced.
+
+    A day some of whose teacher requests failed is not done: the run stops there (later days
+    would train on it), and a re-run asks those frames again.
+    """
     rows = []
     for day in range(1, days + 1):
         if not force and day_done(cfg, day):
             logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
             continue
         rows.append(operating_day(cfg.to_dict(), day))
+        if rows[-1].get("failed"):
+            logger.warning(
+                "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
+                "here and a re-run asks them again",
+                cfg.run_id,
+                day,
+                rows[-1]["failed"],
+            )
+            break
     return rows
 
 

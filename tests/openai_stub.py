@@ -7,7 +7,7 @@
 
 The script gives the action for each request in order (then `default`), or is a callable
 `(index, body) -> action`. Actions: `Reply` (a chat completion), `Error` (a status with an OpenAI
-error body and headers), `Hang` (answer nothing for a while, then drop the connection).
+error body and headers), `Hang` (answer nothing for a while, then drop the connection), `Raw` (a 200 of garbage).
 """
 
 from __future__ import annotations
@@ -46,7 +46,15 @@ class Hang:
     seconds: float = 5.0
 
 
-Action = Reply | Error | Hang
+@dataclass
+class Raw:
+    """A 200 whose body is `body` as is (transport garbage: empty, HTML, not JSON)."""
+
+    body: bytes = b""
+    content_type: str = "text/html"
+
+
+Action = Reply | Error | Hang | Raw
 
 
 def rate_limited(retry_after: float | None = None) -> Error:
@@ -149,6 +157,13 @@ class OpenAIStub:
             if isinstance(action, Hang):
                 self._stop.wait(action.seconds)
                 h.close_connection = True
+                return
+            if isinstance(action, Raw):
+                h.send_response(200)
+                h.send_header("Content-Type", action.content_type)
+                h.send_header("Content-Length", str(len(action.body)))
+                h.end_headers()
+                h.wfile.write(action.body)
                 return
             if isinstance(action, Error):
                 key = h.headers.get("Authorization", "").removeprefix("Bearer ")

@@ -146,7 +146,7 @@ def test_budget_defers_and_failures_are_recorded() -> None:
         res = query_frames(frames(5), vlm(stub), SimulatedGrounder(), max_queries=2, concurrency=1)
     assert len(stub.requests) == 2
     assert [r.status for r in res] == ["ok", "failed", "deferred", "deferred", "deferred"]
-    assert "TeacherFailed" in res[1].error and "401" in res[1].error
+    assert "TeacherRefused" in res[1].error and "401" in res[1].error
 
 
 def test_cache_second_run_sends_no_requests_and_tokens_add_up(tmp_path) -> None:

@@ -1,7 +1,8 @@
 """Run configuration: one dataclass whose defaults are the paper's protocol, scaled to a CPU.
 
 Each field carries its help and its checks in `metadata` (`help`, and `ge`/`gt`/`le` bounds or
-`choices`); the CLI is generated from them. Backend names (method, teacher, grounder, embedder,
+`choices`; `results=False` for a field that never changes a run's results, which a finished run
+may change); the CLI is generated from them. Backend names (method, teacher, grounder, embedder,
 student, image features, source) are checked against the registries in `vlmvac.backends`.
 """
 
@@ -51,7 +52,7 @@ class RunConfig:
         "features)",
     )
     seed: int = _opt(0, "world and model seed", ge=0)
-    days: int = _opt(9, "virtual days to run", ge=1)
+    days: int = _opt(9, "virtual days to run", ge=1, results=False)
     # frames
     source: str = _opt(
         "world",
@@ -91,15 +92,30 @@ class RunConfig:
         None, "OpenAI-compatible endpoint, e.g. http://localhost:11434/v1 (default: OpenAI)"
     )
     teacher_timeout_s: float = _opt(
-        30.0, "per-request timeout of the VLM teacher (seconds)", gt=0.0
+        30.0, "per-request timeout of the VLM teacher (seconds)", gt=0.0, results=False
     )
     teacher_api_key_secret: str | None = _opt(
-        None, "name of a Prefect Secret block holding the API key (for deployments)"
+        None, "name of a Prefect Secret block holding the API key (for deployments)", results=False
     )
     teacher_error_rate: float = _opt(
         0.03, "simulated teacher: fraction of wrong answers", ge=0.0, le=0.8
     )
-    teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1)
+    teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1, results=False)
+    max_teacher_failures: float = _opt(
+        0.5,
+        "the day fails (not done, exit 1) when more of its teacher requests fail than this: a "
+        "share below 1 or a count from 1; fewer failures leave the day not done too, so a "
+        "re-run asks them again",
+        ge=0.0,
+        results=False,
+    )
+    teacher_breaker: int = _opt(
+        5,
+        "consecutive refused, unreachable, garbage or timed-out teacher requests after which "
+        "the day stops asking and fails (0: never)",
+        ge=0,
+        results=False,
+    )
     max_queries_per_day: int | None = _opt(
         None,
         "teacher budget per day; uncertain frames beyond it are recorded as deferred",
@@ -158,7 +174,7 @@ class RunConfig:
     )
     pretrain_epochs: int = _opt(12, "epochs of pretraining for the built-in student's base", ge=1)
     base_dir: str | None = _opt(
-        None, "folder where pretrained bases are cached (default: STORAGE/base)"
+        None, "folder where pretrained bases are cached (default: STORAGE/base)", results=False
     )
     device: str = _opt("cpu", "torch device for YOLOv8n (cpu or cuda)", choices=DEVICES)
     # The same epochs for every method each night (the paper: 100 on a GPU).
@@ -184,14 +200,16 @@ class RunConfig:
         "with NVML, idle GPU power is averaged over this long before each night's training "
         "and subtracted (the paper's protocol)",
         ge=0.0,
+        results=False,
     )
-    threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0)
+    threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0, results=False)
     storage: Path = _opt(
         default_storage,
         "data root: Parquet pool, DuckDB catalog, checkpoints (default: $VLMVAC_STORAGE or "
         "./storage)",
+        results=False,
     )
-    run_id: str = _opt("", "the run's name (default: METHOD-sSEED)")
+    run_id: str = _opt("", "the run's name (default: METHOD-sSEED)", results=False)
 
     def __post_init__(self) -> None:
         self.storage = Path(self.storage)
@@ -217,6 +235,17 @@ class RunConfig:
         if self.audit_fraction is not None:
             return self.audit_fraction
         return 1.0 if self.teacher == "simulated" else 0.05
+
+    def result_changes(self, stored: dict) -> list[str]:
+        """The fields that change results whose value differs from the stored config `stored`."""
+        mine = self.to_dict()
+        return [
+            f.name
+            for f in fields(self)
+            if f.metadata.get("results", True)
+            and f.name in stored
+            and stored[f.name] != mine[f.name]
+        ]
 
     def to_dict(self) -> dict:
         """A JSON-friendly dict (paths as strings)."""

@@ -156,10 +156,43 @@ class Day:
         if not asked and not audits:
             return []
         teacher, grounder = self.backends.teacher, self.backends.grounder
-        kw = {"concurrency": self.cfg.teacher_concurrency}
+        kw = {"concurrency": self.cfg.teacher_concurrency, "breaker": self.cfg.teacher_breaker}
         budget = self.cfg.max_queries_per_day
-        return query_frames(asked, teacher, grounder, max_queries=budget, **kw) + (
-            query_frames(audits, teacher, grounder, **kw) if audits else []
+        results = query_frames(asked, teacher, grounder, max_queries=budget, **kw)
+        self._check_failures(results)
+        if audits:
+            results += query_frames(audits, teacher, grounder, **kw)
+            self._check_failures(results)
+        return results
+
+    def _check_failures(self, results: list[TeacherResult]) -> None:
+        """TeacherUnavailable when the breaker opened or failures pass --max-teacher-failures.
+
+        Raised before anything is written, so the day's partitions stay as they were.
+        """
+        from vlmvac.teacher.base import TeacherUnavailable
+
+        failed = [r for r in results if r.status == "failed"]
+        asked = sum(r.status != "deferred" for r in results)
+        limit = self.cfg.max_teacher_failures
+        over = len(failed) > (limit * asked if limit < 1 else limit)
+        tripped = any(r.error.startswith("not asked: the circuit breaker") for r in failed)
+        if not failed or not (over or tripped):
+            return
+        why = next(r.error for r in failed if not r.error.startswith("not asked"))
+        stop = "the circuit breaker opened" if tripped else "over --max-teacher-failures"
+        # Timeouts, rate limits and 5xx may pass later; a bad key or a dead endpoint will not.
+        transient = all(
+            r.error.startswith(
+                ("not asked", "TeacherTimeout", "TeacherRateLimited", "TeacherServer")
+            )
+            for r in failed
+        )
+        raise TeacherUnavailable(
+            f"{self.cfg.run_id} day {self.day}: the teacher failed on {len(failed)} of {asked} "
+            f"frames ({stop}; first: {why}); nothing was written and the day is not done: fix "
+            "the teacher and run it again",
+            transient=transient,
         )
 
     @_timed
@@ -197,7 +230,7 @@ class Day:
             audits=len(audit_ids),
             frames=len(ing.frames),
             skipped=len(ing.skipped),
-            queries=sum(s != "deferred" for s in statuses),
+            queries=sum(s in ("ok", "parse_error") for s in statuses),
             deferred=statuses.count("deferred"),
             parse_errors=statuses.count("parse_error"),
             failed=statuses.count("failed"),
@@ -357,7 +390,8 @@ class Day:
         """Write the day's row of `daily_metrics` (replacing a previous run of the same day)."""
         from vlmvac.pool import refresh_catalog
 
-        room = ing.frames[0].room if ing.frames else None
+        today = [f for f in ing.frames if f.day == self.day]  # not a frame carried from yesterday
+        room = today[0].room if today else None
         row = rows.metrics_row(self.keys, room, counts, scores, trained, self.seconds)
         self.backends.pool.write_day("daily_metrics", self.cfg.run_id, self.day, [row])
         refresh_catalog(self.cfg.storage)

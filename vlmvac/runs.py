@@ -26,11 +26,24 @@ def run_config(storage: Path, run_id: str) -> RunConfig:
 
 
 def day_done(cfg: RunConfig, day: int, pool: Pool | None = None) -> bool:
-    """Whether the day finished: its metrics row and its student checkpoint both exist."""
-    if not checkpoint_path(cfg, day).exists():
+    """Whether the day finished: its metrics row says no teacher request failed, and its student
+    checkpoint is whole (a truncated one is not done)."""
+    if not checkpoint_whole(checkpoint_path(cfg, day)):
         return False
     where = "run_id = ? AND day = ?"
-    return (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).num_rows > 0
+    found = (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).to_pylist()
+    return bool(found) and not any(r.get("failed") for r in found)
+
+
+def checkpoint_whole(path: Path) -> bool:
+    """Whether `path` is a complete torch checkpoint: a zip whose directory (at its end) reads."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return bool(z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 def next_day(cfg: RunConfig) -> int:

@@ -80,7 +80,17 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
         raise FileNotFoundError(
             f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
         )
-    return (cls or _class(cfg)).load(path, image_size=cfg.image_size, device=cfg.device)
+    try:
+        return (cls or _class(cfg)).load(path, image_size=cfg.image_size, device=cfg.device)
+    except Exception as e:  # torch's errors never name the file
+        raise CheckpointError(
+            f"the student checkpoint of run {cfg.run_id} day {day} at {path} does not load "
+            f"({type(e).__name__}: {str(e)[:200]}); delete it and run day {day} again"
+        ) from None
+
+
+class CheckpointError(RuntimeError):
+    """A student checkpoint that exists but does not load (truncated, damaged)."""
 
 
 def save_student(student: Student, path: Path) -> None:

@@ -39,6 +39,48 @@ class TeacherFailed(TeacherError):
     """Any other failure: a non-retryable status, a server error that persisted, no connection."""
 
 
+class TeacherRefused(TeacherFailed):
+    """The endpoint refuses every request (401/403: key or permission; 404: unknown model)."""
+
+
+class TeacherServerError(TeacherFailed):
+    """The endpoint kept answering 5xx (or 408/409) until the retries ran out."""
+
+
+class TeacherUnreachable(TeacherFailed):
+    """No connection to the endpoint, after the retries."""
+
+
+class TeacherBadReply(TeacherFailed):
+    """The endpoint answered, but not with a chat completion (empty body, HTML, no message)."""
+
+
+class TeacherBadRequest(TeacherFailed):
+    """This one request was refused (400/413/422, e.g. a bad image); other frames may pass."""
+
+
+class TeacherUnavailable(TeacherError):
+    """Too many of a day's teacher requests failed: the day stops and is not done.
+
+    `transient`: every failure was a timeout, a rate limit or a server error, so trying again
+    later may help; otherwise (a bad key, an unknown model, a dead endpoint) it will not.
+    """
+
+    def __init__(self, message: str, transient: bool = False):
+        super().__init__(message)
+        self.transient = transient
+
+
+# Failures that say the endpoint, not the frame, is broken: they count towards the breaker.
+ENDPOINT_ERRORS = (
+    TeacherRefused,
+    TeacherUnreachable,
+    TeacherServerError,
+    TeacherBadReply,
+    TeacherTimeout,
+)
+
+
 class GrounderError(Exception):
     """The grounder could not be loaded or run."""
 

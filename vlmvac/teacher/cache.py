@@ -1,4 +1,4 @@
-"""A disk cache of teacher replies keyed by (image sha256, prompt version, model)."""
+"""A disk cache of teacher replies keyed by (image sha256, prompt version, model, endpoint)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,16 @@ from vlmvac.teacher.prompt import PROMPT_VERSION
 from vlmvac.types import Frame
 
 
-def cache_key(image: np.ndarray, prompt_version: str, model: str) -> str:
-    """The cache key of one question: a hex digest of (image sha256, prompt version, model)."""
-    return json_key(image_sha(image), prompt_version, model)
+def cache_key(
+    image: np.ndarray, prompt_version: str, model: str, endpoint: str | None = None
+) -> str:
+    """The cache key of one question: a digest of (image sha256, prompt version, model, endpoint).
+
+    `endpoint` is the base URL (None: the SDK's default, OpenAI), so two servers serving a model
+    of one name never share replies.
+    """
+    parts = (image_sha(image), prompt_version, model)
+    return json_key(*parts, *([endpoint.rstrip("/")] if endpoint else []))
 
 
 class ReplyCache(JsonCache):
@@ -42,10 +49,12 @@ class ReplyCache(JsonCache):
 
 
 class CachedTeacher:
-    """Wraps a teacher: a frame already asked (same pixels, prompt version, model) is not re-asked.
+    """Wraps a teacher: a frame already asked (same pixels, prompt version, model and endpoint)
+    is not re-asked.
 
     Unparseable answers are cached too (at temperature 0 asking again gives the same); transport
-    failures are not.
+    failures and garbage (an empty or HTML 200, which the teacher raises as `TeacherBadReply`)
+    are not.
     """
 
     def __init__(self, teacher: Teacher, cache: ReplyCache):
@@ -54,13 +63,14 @@ class CachedTeacher:
         self.name = teacher.name
         self.model = getattr(teacher, "model", teacher.name)
         self.prompt_version = getattr(teacher, "prompt_version", PROMPT_VERSION)
+        self.endpoint = getattr(teacher, "base_url", None)
 
     def __repr__(self) -> str:
         return f"CachedTeacher({self.teacher!r}, {self.cache!r})"
 
     def ask(self, frame: Frame) -> TeacherReply:
         """The stored reply (cached=True; its original latency and tokens kept) or a fresh one."""
-        key = cache_key(frame.image, self.prompt_version, self.model)
+        key = cache_key(frame.image, self.prompt_version, self.model, self.endpoint)
         hit = self.cache.get(key)
         if hit is not None:
             return replace(hit, cached=True)

@@ -14,11 +14,16 @@ import cv2
 import numpy as np
 
 from vlmvac.teacher.base import (
+    TeacherBadReply,
+    TeacherBadRequest,
     TeacherError,
     TeacherFailed,
     TeacherRateLimited,
+    TeacherRefused,
     TeacherReply,
+    TeacherServerError,
     TeacherTimeout,
+    TeacherUnreachable,
 )
 from vlmvac.teacher.prompt import PROMPT_VERSION, render_prompt
 from vlmvac.types import Frame
@@ -28,6 +33,8 @@ log = logging.getLogger(__name__)
 REDACTED = "[REDACTED]"
 _KEY_LIKE = re.compile(r"sk-[A-Za-z0-9_\-*.]{6,}")
 _RETRY_STATUSES = {408, 409, 429}
+_REFUSED_STATUSES = {401, 403, 404}
+_BAD_REQUEST_STATUSES = {400, 413, 415, 422}
 
 
 def png_data_url(image: np.ndarray) -> str:
@@ -70,8 +77,12 @@ class OpenAIVLM:
     """Asks an OpenAI-compatible chat endpoint the paper's prompt about one frame, with retries.
 
     Retries (exponential backoff, `Retry-After` honoured, every wait capped at `max_backoff_s`) on
-    429, 408/409, 5xx, timeouts and connection errors; other errors fail at once. The API key is
-    never shown in reprs, logs or exceptions.
+    429, 408/409, 5xx and connection errors; a timeout is retried `max_transport_retries` times
+    (each costs a whole `timeout_s`); 401/403/404, 400 and other errors fail at once, each as its
+    own `TeacherError` so the day can tell a dead endpoint from one bad frame. The SDK's own
+    retries are off: this loop does what they do (backoff, Retry-After) and also caps every
+    wait, limits timeouts, names the error and takes an injectable `sleep`. The API key is never
+    shown in reprs, logs or exceptions.
     """
 
     name = "openai"
@@ -85,6 +96,7 @@ class OpenAIVLM:
         max_retries: int = 4,
         backoff_s: float = 1.0,
         max_backoff_s: float = 30.0,
+        max_transport_retries: int = 1,
         sleep: Callable[[float], None] = time.sleep,
         max_tokens: int = 60,
         image_detail: str = "auto",
@@ -104,6 +116,7 @@ class OpenAIVLM:
         self.max_retries = int(max_retries)
         self.backoff_s = float(backoff_s)
         self.max_backoff_s = float(max_backoff_s)
+        self.max_transport_retries = int(max_transport_retries)
         self.sleep = sleep
         self.max_tokens = max_tokens
         self.image_detail = image_detail
@@ -133,17 +146,22 @@ class OpenAIVLM:
         messages = [{"role": "user", "content": content}]
         t0 = time.perf_counter()
         attempts = self.max_retries + 1
+        transport = 0
         for attempt in range(attempts):
             try:
                 resp = self._client.chat.completions.create(
                     model=self.model, messages=messages, temperature=0, max_tokens=self.max_tokens
                 )
-                return self._reply(resp, time.perf_counter() - t0)
+                return self._reply(resp, time.perf_counter() - t0, frame)
             except self._openai.OpenAIError as e:
                 kind, wait, message = self._classify(e)
+            except ValueError as e:  # a 200 whose JSON body does not parse
+                kind, wait, message = "bad_reply", None, f"not a chat completion: {e}"
+            transport += kind in ("timeout", "unreachable")
             # Raised outside the except block so the SDK error (which may quote the key) is not
             # even kept as __context__.
-            if wait is None or attempt == attempts - 1:
+            last = attempt == attempts - 1 or transport > self.max_transport_retries
+            if wait is None or last:
                 tries = f"after {attempt + 1} attempt{'s' if attempt else ''}"
                 raise _ERRORS[kind](
                     f"{self.model} on frame {frame.frame_id!r}: {message} ({tries})"
@@ -163,23 +181,37 @@ class OpenAIVLM:
         if isinstance(e, oa.APITimeoutError):
             return "timeout", -1.0, f"timed out after {self.timeout_s:g}s"
         if isinstance(e, oa.APIConnectionError):
-            return "failed", -1.0, f"connection error: {self.redact(str(e))}"
+            return "unreachable", -1.0, f"connection error: {self.redact(str(e))}"
         if isinstance(e, oa.APIStatusError):
             status = e.status_code
             text = f"HTTP {status}: {self.redact(str(getattr(e, 'message', e)))}"
             if status in _RETRY_STATUSES or status >= 500:
                 after = retry_after_s(e.response.headers)
-                kind = "rate_limited" if status == 429 else "failed"
+                kind = "rate_limited" if status == 429 else "server"
                 return kind, (-1.0 if after is None else after), text
+            if status in _REFUSED_STATUSES:
+                return "refused", None, text
+            if status in _BAD_REQUEST_STATUSES:
+                return "bad_request", None, text
             return "failed", None, text
+        if isinstance(e, oa.APIResponseValidationError):
+            return "bad_reply", None, f"not a chat completion: {self.redact(str(e))[:200]}"
         return "failed", None, f"{type(e).__name__}: {self.redact(str(e))}"
 
-    def _reply(self, resp: object, latency_s: float) -> TeacherReply:
+    def _reply(self, resp: object, latency_s: float, frame: Frame) -> TeacherReply:
         choices = getattr(resp, "choices", None) or []
         message = getattr(choices[0], "message", None) if choices else None
+        content = getattr(message, "content", None)
+        if not isinstance(content, str):
+            # An empty or HTML 200 is transport garbage, not the model's answer: never cached.
+            got = type(resp).__name__ if not isinstance(resp, str) else repr(resp[:80])
+            raise TeacherBadReply(
+                f"{self.model} on frame {frame.frame_id!r}: the endpoint answered 200 without a "
+                f"chat completion message (got {self.redact(got)})"
+            )
         usage = getattr(resp, "usage", None)
         return TeacherReply(
-            raw=(getattr(message, "content", None) or "").strip(),
+            raw=content.strip(),
             latency_s=latency_s,
             prompt_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
             completion_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
@@ -192,4 +224,9 @@ _ERRORS: dict[str, type[TeacherError]] = {
     "timeout": TeacherTimeout,
     "rate_limited": TeacherRateLimited,
     "failed": TeacherFailed,
+    "unreachable": TeacherUnreachable,
+    "server": TeacherServerError,
+    "refused": TeacherRefused,
+    "bad_request": TeacherBadRequest,
+    "bad_reply": TeacherBadReply,
 }

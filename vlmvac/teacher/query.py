@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
-from vlmvac.teacher.base import Grounder, Teacher, TeacherError, TeacherReply
+from vlmvac.teacher.base import ENDPOINT_ERRORS, Grounder, Teacher, TeacherError, TeacherReply
 from vlmvac.teacher.label import to_label
 from vlmvac.teacher.parse import AnswerParseError, ParsedAnswer, parse_answer
 from vlmvac.types import Frame, Label
@@ -33,21 +34,23 @@ class TeacherResult:
     prompt_version: str = ""
 
 
-def _ask(teacher: Teacher, frame: Frame) -> tuple[TeacherReply | None, ParsedAnswer | None, str]:
-    """(reply, parsed, error) for one frame; runs in a worker thread."""
+def _ask(
+    teacher: Teacher, frame: Frame
+) -> tuple[TeacherReply | None, ParsedAnswer | None, str, bool]:
+    """(reply, parsed, error, endpoint_broken) for one frame; runs in a worker thread."""
     try:
         reply = teacher.ask(frame)
     except TeacherError as e:
-        return None, None, f"{type(e).__name__}: {e}"
+        return None, None, f"{type(e).__name__}: {e}", isinstance(e, ENDPOINT_ERRORS)
     except Exception as e:  # a broken teacher must not sink the batch
         log.exception(
             "teacher %s crashed on frame %s", getattr(teacher, "name", "?"), frame.frame_id
         )
-        return None, None, f"{type(e).__name__}: {e}"
+        return None, None, f"{type(e).__name__}: {e}", False
     try:
-        return reply, parse_answer(reply.raw), ""
+        return reply, parse_answer(reply.raw), "", False
     except AnswerParseError as e:
-        return reply, None, str(e)
+        return reply, None, str(e), False
 
 
 def _finish(
@@ -97,11 +100,14 @@ def query_frames(
     max_queries: int | None = None,
     concurrency: int = 4,
     progress: bool = False,
+    breaker: int = 0,
 ) -> list[TeacherResult]:
     """Ask about the first `max_queries` frames (the rest are "deferred"), results in input order.
 
     At most `concurrency` questions are in flight; parse errors and transport failures are
-    recorded in the results, never raised. Avoid answers are grounded in this thread.
+    recorded in the results, never raised. Avoid answers are grounded in this thread. After
+    `breaker` consecutive endpoint failures (refused, unreachable, garbage, timeout; 0: never)
+    the frames not yet asked are not asked: they are "failed" with the reason.
     """
     if concurrency < 1:
         raise ValueError(f"concurrency must be >= 1, got {concurrency}")
@@ -118,16 +124,32 @@ def query_frames(
         bar = tqdm(total=n_ask, desc="teacher", unit="frame")
     try:
         with ThreadPoolExecutor(max_workers=min(concurrency, max(n_ask, 1))) as pool:
+            todo = iter(range(n_ask))  # submitted as workers free up, so a breaker stops them
             pending: dict[Future, int] = {
-                pool.submit(_ask, teacher, frames[i]): i for i in range(n_ask)
+                pool.submit(_ask, teacher, frames[i]): i
+                for i in itertools.islice(todo, concurrency)
             }
+            streak, tripped = 0, ""
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     i = pending.pop(fut)
-                    results[i] = _finish(frames[i], grounder, *fut.result())
+                    *answer, broken = fut.result()
+                    results[i] = _finish(frames[i], grounder, *answer)
+                    streak = streak + 1 if broken else 0
+                    if breaker and streak >= breaker and not tripped:
+                        tripped = (
+                            f"not asked: the circuit breaker opened after {streak} consecutive "
+                            f"endpoint failures (last: {answer[2]})"
+                        )
+                        log.warning("teacher: %s", tripped)
                     if bar is not None:
                         bar.update(1)
+                    if not tripped:
+                        for j in itertools.islice(todo, 1):
+                            pending[pool.submit(_ask, teacher, frames[j])] = j
+            for j in todo:
+                results[j] = TeacherResult(frames[j].frame_id, "failed", error=tripped)
     finally:
         if bar is not None:
             bar.close()
