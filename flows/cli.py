@@ -10,6 +10,7 @@ vlmvac serve --cron "0 2 * * *"
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
@@ -37,8 +38,13 @@ from flows.options import (
     csv_list,
     field_help,
     method_list,
+    non_negative,
 )
 from vlmvac.config import PAPER_METHODS
+from vlmvac.pool.catalog import StorageError
+from vlmvac.pool.images import MissingImageError
+from vlmvac.student import CheckpointError
+from vlmvac.teacher.base import TeacherUnavailable
 
 DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
 
@@ -195,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument(
         "--limit",
-        type=int,
+        type=non_negative,
         default=10_000,
         help="row cap, said when it cuts (default: 10000; 0: none)",
     )
@@ -239,7 +245,20 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `vlmvac` console script."""
     args = build_parser().parse_args(argv)
     checked_config(args)  # every name and range, before anything is written
-    return args.func(args)
+    try:
+        return args.func(args)
+    except (LookupError, ValueError, StorageError, FileNotFoundError) as e:  # a missing run or day
+        if not isinstance(e, (LookupError, StorageError)) and args.command not in _LOOKUPS:
+            raise
+        print(f"vlmvac {args.command}: {str(e).strip(chr(39))}", file=sys.stderr)
+        return 2
+    except (TeacherUnavailable, CheckpointError, MissingImageError) as e:
+        print(f"vlmvac {args.command}: {e}", file=sys.stderr)
+        return 1
+
+
+# Commands whose ValueError is the user's bad --run or --day, said in one line.
+_LOOKUPS = ("predict", "export")
 
 
 if __name__ == "__main__":

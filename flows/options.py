@@ -78,6 +78,8 @@ def checked_config(args: argparse.Namespace) -> None:
     if not getattr(args, "run_fields", None):
         return
     from vlmvac.frames import FrameSourceError, make_source
+    from vlmvac.pool.catalog import StorageError
+    from vlmvac.runs import RunConfigChanged
 
     try:
         cfg = args.config = config_from(args)
@@ -86,6 +88,78 @@ def checked_config(args: argparse.Namespace) -> None:
         args.parser.error(f"argument --{e.field.replace('_', '-')}: {e}")
     except FrameSourceError as e:
         args.parser.error(f"argument --source: {e}")
+    if cfg.storage.exists() and not cfg.storage.is_dir():
+        args.parser.error(f"argument --storage: {cfg.storage} is a file, not a folder")
+    if cfg.teacher == "openai" and not (
+        cfg.teacher_base_url or cfg.teacher_api_key_secret or os.environ.get("OPENAI_API_KEY")
+    ):
+        args.parser.error(
+            "argument --teacher: openai needs a key: set OPENAI_API_KEY, or "
+            "--teacher-api-key-secret, or --teacher-base-url for a local server"
+        )
+    if hasattr(args, "cron"):
+        _check_cron(args)
+    try:
+        for run in _runs(args, cfg):
+            if not getattr(args, "force", False):
+                check_unchanged(run)
+            if getattr(args, "day", None) is not None:
+                _check_day(args, run)
+    except RunConfigChanged as e:
+        args.parser.error(str(e))
+    except StorageError as e:
+        args.parser.error(f"argument --storage: {e}")
+
+
+def _runs(args: argparse.Namespace, cfg: RunConfig) -> list[RunConfig]:
+    """The runs a command will run: one, or --methods x --seeds."""
+    methods, seeds = getattr(args, "methods", None), getattr(args, "seeds", None)
+    if methods is None and seeds is None:
+        return [cfg]
+    if methods is not None and not methods:
+        args.parser.error("argument --methods: give at least one method")
+    if seeds is not None and not seeds:
+        args.parser.error("argument --seeds: give at least one seed")
+    d = cfg.to_dict()
+    return [
+        RunConfig.from_dict({**d, "method": m, "seed": s, "run_id": ""})
+        for s in seeds or [cfg.seed]
+        for m in methods or [cfg.method]
+    ]
+
+
+def check_unchanged(cfg: RunConfig) -> None:
+    """RunConfigChanged when the run's finished days ran under other settings (see vlmvac.runs)."""
+    from vlmvac.runs import check_unchanged as check
+
+    if cfg.storage.is_dir():
+        check(cfg)
+
+
+def _check_day(args: argparse.Namespace, cfg: RunConfig) -> None:
+    """--day must be 1, or follow a finished day of the run."""
+    from vlmvac.runs import day_done, next_day
+
+    day = args.day
+    if day < 1:
+        args.parser.error(f"argument --day: days start at 1, got {day}")
+    if day > 1 and not (cfg.storage.is_dir() and day_done(cfg, day - 1)):
+        nxt = next_day(cfg) if cfg.storage.is_dir() else 1
+        args.parser.error(
+            f"argument --day: day {day - 1} of run {cfg.run_id} is not done; run day {nxt} first"
+        )
+
+
+def _check_cron(args: argparse.Namespace) -> None:
+    """--cron must parse as a cron schedule (checked as Prefect will, without starting it)."""
+    from prefect.client.schemas.schedules import CronSchedule
+
+    try:
+        CronSchedule(cron=args.cron)
+    except ValueError:
+        args.parser.error(
+            f"argument --cron: {args.cron!r} is not a cron schedule, e.g. '0 2 * * *'"
+        )
 
 
 def add_workers(p: argparse.ArgumentParser) -> None:
@@ -103,6 +177,14 @@ def add_workers(p: argparse.ArgumentParser) -> None:
 def csv_list(s: str, kind: type = str) -> list:
     """The comma-separated values of `s`, each converted by `kind`."""
     return [kind(x.strip()) for x in s.split(",") if x.strip()]
+
+
+def non_negative(s: str) -> int:
+    """An integer >= 0."""
+    n = int(s)
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
 
 
 def method_list(s: str) -> list[str]:

@@ -693,3 +693,158 @@ def test_the_reply_cache_keys_on_the_endpoint_and_never_keeps_garbage(tmp_path: 
         with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as b:
             reply = CachedTeacher(_vlm(b), cache).ask(frame)  # same model name, other server
             assert len(b.requests) == 1 and not reply.cached and reply.raw.startswith("crumbs")
+
+
+# ---------------------------------------------------------------- deferred frames, changed config
+
+
+def _world_cfg(tmp_path: Path, **kw):
+    from tiny import tiny_config
+
+    base = dict(method="naive", frames_per_day=10, holdout_frames=0, base="scratch")
+    return tiny_config(tmp_path / "store", **{**base, **kw})
+
+
+def test_frames_deferred_twice_are_never_lost_and_the_room_is_the_days(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.world import room_for_day
+
+    cfg = _world_cfg(tmp_path, max_queries_per_day=2, gate_threshold=1.0, audit_fraction=0.0)
+    rows = [run_day(cfg, d) for d in (1, 2, 3)]
+    frames = Pool(cfg.storage).read("frames").to_pylist()
+    by_day = {d: [f for f in frames if f["day"] == d] for d in (1, 2, 3)}
+    for d in (1, 2):
+        deferred = {f["frame_id"] for f in by_day[d] if f["deferred"]}
+        assert deferred and deferred <= {f["frame_id"] for f in by_day[d + 1]}
+    assert len([f for f in by_day[3] if f["deferred"]]) == 30 - 6  # 2 asked a day, none lost
+    assert [r["room"] for r in rows] == [room_for_day(d) for d in (1, 2, 3)]
+    assert [r["queries"] for r in rows] == [2, 2, 2]
+
+
+def test_a_changed_setting_on_a_finished_run_is_refused(tmp_path: Path, capsys) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.runs import RunConfigChanged, run_config
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4)
+    run_day(cfg, 1)
+    changed = _world_cfg(tmp_path, frames_per_day=6, gate_threshold=0.5)
+    with pytest.raises(RunConfigChanged, match="frames_per_day 4 -> 6.*--run-id.*--force"):
+        run_day(changed, 2)
+    assert run_config(cfg.storage, cfg.run_id).frames_per_day == 4  # never overwritten
+    run_day(_world_cfg(tmp_path, frames_per_day=4, threads=1, teacher_concurrency=2), 2)
+    argv = ["day", "--day", "2", "--method", "naive", "--storage", str(cfg.storage)]
+    argv += ["--frames-per-day", "6", "--base", "scratch"]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "--run-id" in err
+
+
+# ---------------------------------------------------------------- the CLI: one line, exit 2
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["backfill", "--teacher", "foo"],
+        ["backfill", "--teacher", "openai"],
+        ["backfill", "--teacher-concurrency", "0"],
+        ["backfill", "--source", "folder:/nonexistent"],
+        ["backfill", "--source", "folder:"],
+        ["backfill", "--source", "folder:FILE"],
+        ["day", "--day", "0"],
+        ["day", "--day", "-1"],
+        ["day", "--day", "5"],
+        ["backfill", "--image-size", "0"],
+        ["serve", "--cron", "not a cron"],
+        ["backfill", "--storage", "FILE"],
+        ["sql", "SELECT 1", "--storage", "FILE"],
+        ["backfill", "--gate-threshold", "nan"],
+        ["backfill", "--buffer-size", "0"],
+        ["backfill", "--days", "0"],
+        ["backfill", "--days", "-3"],
+        ["backfill", "--methods", ""],
+        ["backfill", "--seeds", ""],
+        ["backfill", "--frames-per-day", "0"],
+        ["backfill", "--frames-per-day", "-5"],
+        ["backfill", "--max-queries-per-day", "-1"],
+        ["backfill", "--n-clusters", "0"],
+        ["backfill", "--max-teacher-failures", "-1"],
+        ["backfill", "--teacher-breaker", "-1"],
+        ["sql", "SELECT 1", "--limit", "-1"],
+        ["predict", "IMG", "--run", "nope-s0", "--day", "1"],
+        ["export", "OUT", "--run", "nope-s0", "--day", "1"],
+        ["export", "OUT", "--run", "../../etc", "--day", "1"],
+    ],
+)
+def test_every_bad_value_is_one_line_and_exit_2(
+    argv: list[str], tmp_path: Path, capsys, monkeypatch
+) -> None:
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    (tmp_path / "FILE").write_text("not a folder")
+    cv2.imwrite(str(tmp_path / "IMG.png"), np.zeros((8, 8, 3), np.uint8))
+    subs = {"FILE": str(tmp_path / "FILE"), "IMG": str(tmp_path / "IMG.png")}
+    subs["OUT"] = str(tmp_path / "out")
+    argv = [a.replace("folder:FILE", f"folder:{subs['FILE']}") for a in argv]
+    argv = [subs.get(a, a) for a in argv]
+    if "--storage" not in argv:
+        (tmp_path / "store").mkdir(exist_ok=True)
+        argv += ["--storage", str(tmp_path / "store")]
+    with pytest.raises(SystemExit) as e:
+        code = main(argv)
+        raise SystemExit(code)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+
+
+# ---------------------------------------------------------------- other crashes
+
+
+def test_a_truncated_checkpoint_is_named_and_the_day_is_not_done(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.runs import day_done, next_day
+    from vlmvac.student import CheckpointError, checkpoint_path, load_student
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4)
+    run_day(cfg, 1)
+    path = checkpoint_path(cfg, 1)
+    assert day_done(cfg, 1)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    assert not day_done(cfg, 1) and next_day(cfg) == 1
+    with pytest.raises(CheckpointError, match=f"{path}.*does not load"):
+        load_student(cfg, 1)
+
+
+def test_a_deleted_images_folder_is_one_clear_error(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.pool.images import MissingImageError
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4, max_queries_per_day=1, gate_threshold=1.0)
+    run_day(cfg, 1)
+    shutil.rmtree(cfg.storage / "images")
+    with pytest.raises(MissingImageError, match="deleted"):
+        run_day(cfg, 2)
+
+
+def test_report_on_read_only_storage_prints_the_tables(storage: Path) -> None:
+    from vlmvac import report
+
+    def no_writes(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(report, "plot", no_writes)
+        text = report.render(storage)
+    assert "plots not written" in text and "Permission denied" in text and "replay" in text
+
+
+def test_a_huge_raw_answer_is_capped_where_it_is_stored() -> None:
+    from vlmvac.pool.rows import RAW_ANSWER_MAX, experience_row, run_keys
+    from vlmvac.teacher.query import TeacherResult
+
+    res = TeacherResult("f1", "parse_error", "x" * 2_000_000, error="over the limit")
+    row = experience_row(run_keys("r", "replay", 0, 1), res, "ab" * 32, False, None)
+    assert (
+        len(row["raw_answer"]) <= RAW_ANSWER_MAX + 40 and "2000000 characters" in row["raw_answer"]
+    )

@@ -75,7 +75,7 @@ class Day:
         """Pin torch's threads, build the backends (unless given) and register the run."""
         set_threads(cfg.threads)
         backends = backends or build_backends(cfg)
-        register_run(cfg, backends.pool)
+        register_run(cfg, backends.pool, day)
         return cls(cfg, day, backends, progress)
 
     @property

@@ -337,8 +337,11 @@ def render(storage: Path, plots: bool = True) -> str:
             "measured against the teacher's labels (F1 vs teacher), as in the paper.",
         ]
     if plots:
-        paths = plot(rows, Path(storage) / "report")
-        parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
+        try:
+            paths = plot(rows, Path(storage) / "report")
+            parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
+        except OSError as e:  # read-only storage: the tables still print
+            parts += ["", f"plots not written ({type(e).__name__}: {e.strerror or e}); --no-plots"]
     return "\n".join(parts)
 
 

@@ -178,5 +178,15 @@ class ImageStore:
         """The stored image as RGB uint8 (H, W, 3); KeyError when it is not stored."""
         path = self.path(sha)
         if not path.is_file():
-            raise KeyError(f"image {sha} is not in {self.dir}")
+            raise MissingImageError(
+                f"image {sha[:12]}... is not in {self.dir} (deleted?): the pool's rows name "
+                "images that are gone; restore the folder, or re-run the days that stored them"
+            )
         return decode_image_file(path)
+
+
+class MissingImageError(KeyError):
+    """A pool row names an image that is not in the image store."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""

@@ -78,7 +78,7 @@ def experience_row(
         "frame_id": result.frame_id,
         "image_sha": sha,
         "status": result.status,
-        "raw_answer": result.raw,
+        "raw_answer": capped(result.raw),
         "error": result.error,
         "item": lab.item if lab else None,
         "action": lab.action if lab else None,
@@ -95,6 +95,16 @@ def experience_row(
         "cached": bool(result.cached),
         "audit": audit,
     }
+
+
+RAW_ANSWER_MAX = 4000  # the parser's own limit: anything longer is a parse error anyway
+
+
+def capped(raw: str) -> str:
+    """`raw` cut to RAW_ANSWER_MAX characters, saying how long it was."""
+    if len(raw) <= RAW_ANSWER_MAX:
+        return raw
+    return f"{raw[:RAW_ANSWER_MAX]}... [cut: {len(raw)} characters]"
 
 
 def label_from_row(row: dict) -> Label:
