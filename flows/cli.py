@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 from pathlib import Path
 
 import flows  # noqa: F401  (sets Prefect's offline environment before prefect is imported)
@@ -245,6 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the `vlmvac` console script."""
     args = build_parser().parse_args(argv)
     checked_config(args)  # every name and range, before anything is written
+    if threading.current_thread() is threading.main_thread():
+        from flows.serve import reap_on_signal
+
+        reap_on_signal()
     try:
         return args.func(args)
     except (LookupError, ValueError, StorageError, FileNotFoundError) as e:  # a missing run or day

@@ -2,12 +2,46 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 import time
 
 from vlmvac.config import RunConfig
+
+_SERVERS: list[subprocess.Popen] = []  # Prefect servers this process started
+
+
+def stop_servers() -> None:
+    """Stop the Prefect servers this process started: ours and Prefect's temporary one."""
+    for proc in _SERVERS:
+        if proc.poll() is None:
+            proc.terminate()
+    mod = sys.modules.get("prefect.server.api.server")
+    instances = getattr(getattr(mod, "SubprocessASGIServer", None), "_instances", {})
+    for server in list(instances.values()):
+        # dying anyway: never let one server keep the others alive
+        with contextlib.suppress(Exception):
+            server.stop()
+
+
+def _reap(signum: int, frame: object) -> None:
+    stop_servers()
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)  # die of the signal, as without this handler
+
+
+def reap_on_signal() -> None:
+    """On SIGTERM or SIGHUP, stop the Prefect servers we started before dying.
+
+    Prefect stops its temporary server at exit, but a signal's default action skips exit
+    handlers, which orphaned a ~200 MB `uvicorn prefect.server` per killed backfill.
+    """
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(sig) in (signal.SIG_DFL, None):
+            signal.signal(sig, _reap)
 
 
 def start_prefect_server(port: int) -> subprocess.Popen:
@@ -18,6 +52,7 @@ def start_prefect_server(port: int) -> subprocess.Popen:
     proc = subprocess.Popen(
         [*cmd, "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT
     )
+    _SERVERS.append(proc)
     url = f"http://127.0.0.1:{port}/api"
     for _ in range(120):
         try:

@@ -848,3 +848,58 @@ def test_a_huge_raw_answer_is_capped_where_it_is_stored() -> None:
     assert (
         len(row["raw_answer"]) <= RAW_ANSWER_MAX + 40 and "2000000 characters" in row["raw_answer"]
     )
+
+
+# ---------------------------------------------------------------- a killed backfill
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of the processes whose parent is `pid`."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            stat = (proc / "stat").read_text()
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append((int(proc.name), cmd))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(REPO))
+    argv = [sys.executable, "-m", "flows.cli", "backfill", "--methods", "naive", "--days", "3"]
+    argv += ["--storage", str(tmp_path / "store"), "--base", "scratch", "--epochs", "1"]
+    proc = subprocess.Popen(
+        argv, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        server = []
+        for _ in range(1200):  # the temporary server takes 5-60 s to start on a busy machine
+            server = [p for p, cmd in _children(proc.pid) if "uvicorn" in cmd and "prefect" in cmd]
+            if server or proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert server, "no temporary Prefect server appeared"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        for _ in range(300):
+            if not _alive(server[0]):
+                break
+            time.sleep(0.1)
+        assert not _alive(server[0]), "the temporary Prefect server outlived its backfill"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
