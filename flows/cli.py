@@ -10,6 +10,7 @@ vlmvac serve --cron "0 2 * * *"
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import threading
 from pathlib import Path
@@ -250,6 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         from flows.serve import reap_on_signal
 
         reap_on_signal()
+    for name in ("prefect.task_runs", "prefect.flow_runs"):
+        logging.getLogger(name).addFilter(_no_traceback)
     try:
         return args.func(args)
     except (LookupError, ValueError, StorageError, FileNotFoundError) as e:  # a missing run or day
@@ -257,9 +260,19 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"vlmvac {args.command}: {str(e).strip(chr(39))}", file=sys.stderr)
         return 2
-    except (TeacherUnavailable, CheckpointError, MissingImageError) as e:
+    except CLEAR_ERRORS as e:
         print(f"vlmvac {args.command}: {e}", file=sys.stderr)
         return 1
+
+
+CLEAR_ERRORS = (TeacherUnavailable, CheckpointError, MissingImageError)
+
+
+def _no_traceback(record: logging.LogRecord) -> bool:
+    """Prefect's run logs keep the message of an error that says it all, not its traceback."""
+    if record.exc_info and isinstance(record.exc_info[1], CLEAR_ERRORS):
+        record.exc_info, record.exc_text = None, None
+    return True
 
 
 # Commands whose ValueError is the user's bad --run or --day, said in one line.

@@ -903,3 +903,20 @@ def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path) -
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_prefect_logs_keep_a_clear_errors_message_without_its_traceback() -> None:
+    import logging
+
+    from flows.cli import _no_traceback
+    from vlmvac.teacher import TeacherUnavailable
+
+    for exc, kept in (
+        (TeacherUnavailable("the teacher failed on 6 of 6"), False),
+        (OSError(), True),
+    ):
+        try:
+            raise exc
+        except Exception:
+            record = logging.LogRecord("prefect.task_runs", 40, "", 0, "failed", (), sys.exc_info())
+        assert _no_traceback(record) and (record.exc_info is not None) == kept

@@ -181,8 +181,9 @@ class Day:
             return
         why = next(r.error for r in failed if not r.error.startswith("not asked"))
         stop = "the circuit breaker opened" if tripped else "over --max-teacher-failures"
-        # Timeouts, rate limits and 5xx may pass later; a bad key or a dead endpoint will not.
-        transient = all(
+        # Timeouts, rate limits and 5xx may pass later; a bad key, a dead endpoint (the breaker
+        # opened) will not.
+        transient = not tripped and all(
             r.error.startswith(
                 ("not asked", "TeacherTimeout", "TeacherRateLimited", "TeacherServer")
             )
