@@ -10,9 +10,16 @@ vlmvac serve --cron "0 2 * * *"
 from __future__ import annotations
 
 import argparse
+import logging
+import sys
+import threading
 from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
+from vlmvac.pool.catalog import StorageError
+from vlmvac.pool.images import MissingImageError
+from vlmvac.student import CheckpointError
+from vlmvac.teacher.base import TeacherUnavailable
 
 # `from .` runs flows/__init__.py first: it sets Prefect's offline environment before prefect loads.
 from .commands import (
@@ -39,6 +46,7 @@ from .options import (
     csv_list,
     field_help,
     method_list,
+    non_negative,
 )
 from .terminal import add_verbosity, configure
 
@@ -197,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument(
         "--limit",
-        type=int,
+        type=non_negative,
         default=10_000,
         help="row cap, said when it cuts (default: 10000; 0: none)",
     )
@@ -244,7 +252,36 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     checked_config(args)  # every name and range, before anything is written
     args.progress = configure(args)  # before prefect is imported
-    return args.func(args)
+    if threading.current_thread() is threading.main_thread():
+        from .serve import reap_on_signal
+
+        reap_on_signal()
+    for name in ("prefect.task_runs", "prefect.flow_runs"):
+        logging.getLogger(name).addFilter(_no_traceback)
+    try:
+        return args.func(args)
+    except (LookupError, ValueError, StorageError, FileNotFoundError) as e:  # a missing run or day
+        if not isinstance(e, (LookupError, StorageError)) and args.command not in _LOOKUPS:
+            raise
+        print(f"vlmvac {args.command}: {str(e).strip(chr(39))}", file=sys.stderr)
+        return 2
+    except CLEAR_ERRORS as e:
+        print(f"vlmvac {args.command}: {e}", file=sys.stderr)
+        return 1
+
+
+CLEAR_ERRORS = (TeacherUnavailable, CheckpointError, MissingImageError)
+
+
+def _no_traceback(record: logging.LogRecord) -> bool:
+    """Prefect's run logs keep the message of an error that says it all, not its traceback."""
+    if record.exc_info and isinstance(record.exc_info[1], CLEAR_ERRORS):
+        record.exc_info, record.exc_text = None, None
+    return True
+
+
+# Commands whose ValueError is the user's bad --run or --day, said in one line.
+_LOOKUPS = ("predict", "export")
 
 
 if __name__ == "__main__":

@@ -19,10 +19,22 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     cfg, t0 = args.config, time.perf_counter()
     total = len(args.methods) * len(args.seeds) * cfg.days
     with runs_progress(total, getattr(args, "progress", False)):
-        backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
+        rows = backfill(cfg.to_dict(), cfg.days, args.methods, args.seeds, args.force, args.workers)
     _print_report(cfg.storage, not args.no_plots)
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
-    return 0
+    return _not_done(rows)
+
+
+def _not_done(rows: list[dict]) -> int:
+    """1 (with one line each on stderr) when a day ran with failed teacher requests, else 0."""
+    bad = [r for r in rows if r.get("failed")]
+    for r in bad:
+        print(
+            f"vlmvac: {r['run_id']} day {r['day']}: {r['failed']} teacher request(s) failed; "
+            "the day is not done, run it again to ask them",
+            file=sys.stderr,
+        )
+    return 1 if bad else 0
 
 
 def _print_report(storage, plots: bool) -> None:
@@ -77,17 +89,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         )
     t0 = time.perf_counter()
     with runs_progress(len(methods) * len(args.seeds) * cfg.days, getattr(args, "progress", False)):
-        backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
+        ran = backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
     rows = [r for r in report.load_metrics(cfg.storage) if r["seed"] in args.seeds]
     rows = [r for r in rows if r["method"] in methods]
     summary = report.summarize(rows, holdout=report.load_holdout(cfg.storage))
     if args.format == "json":
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
         print(json.dumps(report.summary_json(summary, args.seeds)))
-        return 0
+        return _not_done(ran)
     _print_report(cfg.storage, not args.no_plots)
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
-    return 0
+    return _not_done(ran)
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:
@@ -113,9 +125,9 @@ def cmd_day(args: argparse.Namespace) -> int:
     from .day import operating_day
 
     row = operating_day(args.config.to_dict(), args.day)
-    keys = ("run_id", "day", "f1", "queries", "frames", "train_samples", "energy_j")
+    keys = ("run_id", "day", "f1", "queries", "failed", "frames", "train_samples", "energy_j")
     print({k: row[k] for k in (*keys, "energy_source")})
-    return 0
+    return _not_done([row])
 
 
 def cmd_cluster_eval(args: argparse.Namespace) -> int:

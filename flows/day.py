@@ -17,6 +17,7 @@ from vlmvac.config import RunConfig
 from vlmvac.day import Day
 from vlmvac.runs import day_done, next_day
 from vlmvac.student import ensure_base
+from vlmvac.teacher.base import TeacherUnavailable
 
 from .artifacts import BackfillProgress, publish_day
 from .params import RunConfigModel, config_dict, run_config
@@ -26,15 +27,30 @@ from .params import RunConfigModel, config_dict, run_config
 _opts = dict(cache_policy=NO_CACHE, persist_result=False)
 ingest = task(Day.ingest, name="ingest", retries=2, retry_delay_seconds=5, **_opts)
 gate = task(Day.gate, name="gate", **_opts)
-# A real teacher is a remote API: per-frame failures are recorded inside the task; the task
-# retries only when the whole step fails (e.g. the endpoint is down). The `teacher` tag lets a
-# Prefect concurrency limit cap the tasks that call it (`prefect concurrency-limit create teacher 2`).
+
+
+def _transient(task, task_run, state) -> bool:
+    """Retry query-teacher only when its failure may pass (timeouts, 429, 5xx), never a bad key."""
+    try:
+        state.result()
+    except TeacherUnavailable as e:
+        return e.transient
+    except Exception:
+        return True
+    return False
+
+
+# A real teacher is a remote API: per-frame failures are recorded inside the task (the client
+# already retried each request); the task retries only when the whole step failed transiently.
+# The `teacher` tag lets a Prefect concurrency limit cap the tasks that call it
+# (`prefect concurrency-limit create teacher 2`).
 TEACHER_TAG = "teacher"
 query_teacher = task(
     Day.query_teacher,
     name="query-teacher",
-    retries=3,
-    retry_delay_seconds=[10, 30, 90],
+    retries=2,
+    retry_delay_seconds=[10, 30],
+    retry_condition_fn=_transient,
     tags=[TEACHER_TAG],
     **_opts,
 )
@@ -114,7 +130,11 @@ PROGRESS = [False]
 def _run_days(
     cfg: RunConfig, days: int, force: bool, logger, progress: BackfillProgress
 ) -> list[dict]:
-    """Days 1..days of one run, in order; finished days are skipped unless forced."""
+    """Days 1..days of one run, in order; finished days are skipped unless forced.
+
+    A day some of whose teacher requests failed is not done: the run stops there (later days
+    would train on it), and a re-run asks those frames again.
+    """
     rows = []
     for day in range(1, days + 1):
         if not force and day_done(cfg, day):
@@ -123,6 +143,15 @@ def _run_days(
             continue
         rows.append(operating_day(cfg.to_dict(), day))
         progress.day_done(cfg.run_id, day, rows[-1])
+        if rows[-1].get("failed"):
+            logger.warning(
+                "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
+                "here and a re-run asks them again",
+                cfg.run_id,
+                day,
+                rows[-1]["failed"],
+            )
+            break
     return rows
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import signal
 import struct
@@ -42,7 +43,7 @@ from vlmvac.pool.images import (
     image_header_size,
 )
 from vlmvac.teacher import AnswerParseError, SimulatedGrounder, parse_answer
-from vlmvac.teacher.base import TeacherReply
+from vlmvac.teacher.base import TeacherError, TeacherReply
 from vlmvac.teacher.query import query_frames
 from vlmvac.types import Frame
 
@@ -507,3 +508,415 @@ def test_two_writers_of_one_partition_never_share_a_temp_name(
     assert ImageStore(tmp_path).get(image_sha(image)).shape == (8, 8, 3)
     leftovers = [p for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
     assert leftovers == []
+
+
+# ---------------------------------------------------------------- a dead or refusing teacher
+
+
+GOOD = "nails, avoid, 2, wooden floor"
+
+
+def _vlm(stub, sleeps: list[float] | None = None, **kw):
+    from vlmvac.teacher import OpenAIVLM
+
+    sleep = sleeps.append if sleeps is not None else lambda s: None
+    url = stub if isinstance(stub, str) else stub.base_url
+    return OpenAIVLM(base_url=url, api_key="sk-test", sleep=sleep, **kw)
+
+
+def _frames(n: int) -> list[Frame]:
+    rng = np.random.default_rng(0)
+    return [Frame(f"f{i}", rng.integers(0, 255, (16, 16, 3), np.uint8), 1) for i in range(n)]
+
+
+def _dead_url() -> str:
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"http://127.0.0.1:{port}/v1"
+
+
+@pytest.mark.parametrize(
+    ("action", "kw", "per_frame", "says"),
+    [
+        ("401", {}, 1, "TeacherRefused: .*HTTP 401"),
+        ("404", {}, 1, "TeacherRefused: .*HTTP 404"),
+        ("500", {"max_retries": 2}, 3, "TeacherServerError: .*HTTP 500"),
+        ("empty", {}, 1, "TeacherBadReply"),
+        ("html", {}, 1, "TeacherBadReply"),
+        ("json", {}, 1, "TeacherBadReply"),
+        ("hang", {"timeout_s": 0.2}, 2, "TeacherTimeout"),
+        ("refused", {}, 2, "TeacherUnreachable: .*connection error"),
+    ],
+)
+def test_a_broken_endpoint_trips_the_breaker_and_never_looks_ok(
+    action: str, kw: dict, per_frame: int, says: str
+) -> None:
+    from openai_stub import Error, Hang, OpenAIStub, Raw
+
+    actions = {
+        "401": Error(401, "Incorrect API key"),
+        "404": Error(404, "The model does not exist"),
+        "500": Error(500),
+        "empty": Raw(b""),
+        "html": Raw(b"<html><body>captive portal</body></html>"),
+        "json": Raw(b'{"hello": 1}', "application/json"),
+        "hang": Hang(5),
+        "refused": Error(200),  # unused: the teacher points at a dead port
+    }
+    with OpenAIStub(default=actions[action]) as stub:
+        url = _dead_url() if action == "refused" else stub
+        res = query_frames(
+            _frames(8), _vlm(url, **kw), SimulatedGrounder(), concurrency=1, breaker=3
+        )
+        asked = len(stub.requests)
+    assert [r.status for r in res] == ["failed"] * 8
+    assert all(re.search(says, r.error) for r in res[:3])
+    assert all("circuit breaker opened after 3" in r.error for r in res[3:])
+    assert asked == (0 if action == "refused" else 3 * per_frame)
+
+
+def test_deterministic_errors_are_not_retried() -> None:
+    from openai_stub import Error, OpenAIStub
+
+    for status in (400, 401, 403, 404, 422):
+        sleeps: list[float] = []
+        with OpenAIStub(default=Error(status)) as stub:
+            with pytest.raises(TeacherError, match=f"HTTP {status}"):
+                _vlm(stub, sleeps).ask(_frames(1)[0])
+            assert len(stub.requests) == 1 and sleeps == []
+
+
+def _teacher_cfg(tmp_path: Path, url: str, **kw):
+    from tiny import tiny_config
+
+    base = dict(
+        method="naive",
+        frames_per_day=6,
+        holdout_frames=0,
+        teacher="openai",
+        teacher_base_url=url,
+        gate_threshold=1.0,  # every frame goes to the teacher
+        audit_fraction=0.0,
+        base="scratch",
+    )
+    return tiny_config(tmp_path / "store", **{**base, **kw})
+
+
+def test_a_refusing_teacher_fails_the_day_with_nothing_written(tmp_path: Path) -> None:
+    from openai_stub import Error, OpenAIStub
+
+    from vlmvac.day import run_day
+    from vlmvac.runs import day_done
+    from vlmvac.teacher import TeacherUnavailable
+
+    with OpenAIStub(default=Error(401, "Incorrect API key provided: {api_key}")) as stub:
+        cfg = _teacher_cfg(tmp_path, stub.base_url, teacher_breaker=2, teacher_concurrency=1)
+        with pytest.raises(TeacherUnavailable, match="circuit breaker.*HTTP 401") as e:
+            run_day(cfg, 1)
+        assert len(stub.requests) == 2 and not e.value.transient
+    assert "sk-" not in str(e.value) and "not done" in str(e.value)
+    pool = Pool(cfg.storage)
+    assert pool.read("daily_metrics").num_rows == 0 and pool.read("experiences").num_rows == 0
+    assert not day_done(cfg, 1)
+
+
+def test_a_few_failures_leave_the_day_not_done_and_a_rerun_asks_them_again(
+    tmp_path: Path,
+) -> None:
+    from openai_stub import Error, OpenAIStub, Reply
+
+    from vlmvac.day import run_day
+    from vlmvac.runs import day_done
+
+    sick = [Error(400, "bad image"), Error(500), Error(500), Error(500), Error(500), Error(500)]
+    with OpenAIStub(sick, default=Reply(GOOD)) as stub:
+        cfg = _teacher_cfg(tmp_path, stub.base_url, teacher_concurrency=1)
+        row = run_day(cfg, 1)  # frame 0: 400, frame 1: 500 x5 (out of retries), 4 answered
+        assert (row["failed"], row["queries"], row["frames"]) == (2, 4, 6)
+        assert not day_done(cfg, 1)
+        n = len(stub.requests)
+        row = run_day(cfg, 1)  # the 4 answers come from the cache: only the 2 failed are asked
+        assert len(stub.requests) - n == 2
+        assert (row["failed"], row["queries"]) == (0, 6) and day_done(cfg, 1)
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
+
+
+def test_past_the_failure_threshold_the_day_fails(tmp_path: Path) -> None:
+    from openai_stub import Error, OpenAIStub, Reply
+
+    from vlmvac.day import run_day
+    from vlmvac.teacher import TeacherUnavailable
+
+    with OpenAIStub([Error(400)] * 2, default=Reply(GOOD)) as stub:
+        cfg = _teacher_cfg(tmp_path, stub.base_url, teacher_concurrency=1, max_teacher_failures=1)
+        with pytest.raises(TeacherUnavailable, match="2 of 6 frames.*max-teacher-failures"):
+            run_day(cfg, 1)
+    assert Pool(cfg.storage).read("frames").num_rows == 0
+
+
+def test_query_teacher_retries_only_transient_failures() -> None:
+    from prefect.states import Failed
+
+    from flows.day import _transient
+    from vlmvac.teacher import TeacherUnavailable
+
+    def state(e: Exception):
+        return Failed(data=e)
+
+    assert not _transient(None, None, state(TeacherUnavailable("bad key", transient=False)))
+    assert _transient(None, None, state(TeacherUnavailable("503s", transient=True)))
+    assert _transient(None, None, state(OSError("disk hiccup")))
+
+
+# ---------------------------------------------------------------- the reply cache
+
+
+def test_the_reply_cache_keys_on_the_endpoint_and_never_keeps_garbage(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Raw, Reply
+
+    from vlmvac.teacher import CachedTeacher, ReplyCache, TeacherBadReply
+
+    cache = ReplyCache(tmp_path / "cache")
+    frame = _frames(1)[0]
+    with OpenAIStub([Raw(b"<html>oops</html>"), Raw(b"")], default=Reply(GOOD)) as a:
+        teacher = CachedTeacher(_vlm(a), cache)
+        for _ in range(2):
+            with pytest.raises(TeacherBadReply):
+                teacher.ask(frame)
+        assert len(cache) == 0
+        assert teacher.ask(frame).raw == GOOD and teacher.ask(frame).cached
+        assert len(a.requests) == 3
+        with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as b:
+            reply = CachedTeacher(_vlm(b), cache).ask(frame)  # same model name, other server
+            assert len(b.requests) == 1 and not reply.cached and reply.raw.startswith("crumbs")
+
+
+# ---------------------------------------------------------------- deferred frames, changed config
+
+
+def _world_cfg(tmp_path: Path, **kw):
+    from tiny import tiny_config
+
+    base = dict(method="naive", frames_per_day=10, holdout_frames=0, base="scratch")
+    return tiny_config(tmp_path / "store", **{**base, **kw})
+
+
+def test_frames_deferred_twice_are_never_lost_and_the_room_is_the_days(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.world import room_for_day
+
+    cfg = _world_cfg(tmp_path, max_queries_per_day=2, gate_threshold=1.0, audit_fraction=0.0)
+    rows = [run_day(cfg, d) for d in (1, 2, 3)]
+    frames = Pool(cfg.storage).read("frames").to_pylist()
+    by_day = {d: [f for f in frames if f["day"] == d] for d in (1, 2, 3)}
+    for d in (1, 2):
+        deferred = {f["frame_id"] for f in by_day[d] if f["deferred"]}
+        assert deferred and deferred <= {f["frame_id"] for f in by_day[d + 1]}
+    assert len([f for f in by_day[3] if f["deferred"]]) == 30 - 6  # 2 asked a day, none lost
+    assert [r["room"] for r in rows] == [room_for_day(d) for d in (1, 2, 3)]
+    assert [r["queries"] for r in rows] == [2, 2, 2]
+
+
+def test_a_changed_setting_on_a_finished_run_is_refused(tmp_path: Path, capsys) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.runs import RunConfigChanged, run_config
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4)
+    run_day(cfg, 1)
+    changed = _world_cfg(tmp_path, frames_per_day=6, gate_threshold=0.5)
+    with pytest.raises(RunConfigChanged, match="frames_per_day 4 -> 6.*--run-id.*--force"):
+        run_day(changed, 2)
+    assert run_config(cfg.storage, cfg.run_id).frames_per_day == 4  # never overwritten
+    run_day(_world_cfg(tmp_path, frames_per_day=4, threads=1, teacher_concurrency=2), 2)
+    argv = ["day", "--day", "2", "--method", "naive", "--storage", str(cfg.storage)]
+    argv += ["--frames-per-day", "6", "--base", "scratch"]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "--run-id" in err
+
+
+# ---------------------------------------------------------------- the CLI: one line, exit 2
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["backfill", "--teacher", "foo"],
+        ["backfill", "--teacher", "openai"],
+        ["backfill", "--teacher-concurrency", "0"],
+        ["backfill", "--source", "folder:/nonexistent"],
+        ["backfill", "--source", "folder:"],
+        ["backfill", "--source", "folder:FILE"],
+        ["day", "--day", "0"],
+        ["day", "--day", "-1"],
+        ["day", "--day", "5"],
+        ["backfill", "--image-size", "0"],
+        ["serve", "--cron", "not a cron"],
+        ["backfill", "--storage", "FILE"],
+        ["sql", "SELECT 1", "--storage", "FILE"],
+        ["backfill", "--gate-threshold", "nan"],
+        ["backfill", "--buffer-size", "0"],
+        ["backfill", "--days", "0"],
+        ["backfill", "--days", "-3"],
+        ["backfill", "--methods", ""],
+        ["backfill", "--seeds", ""],
+        ["backfill", "--frames-per-day", "0"],
+        ["backfill", "--frames-per-day", "-5"],
+        ["backfill", "--max-queries-per-day", "-1"],
+        ["backfill", "--n-clusters", "0"],
+        ["backfill", "--max-teacher-failures", "-1"],
+        ["backfill", "--teacher-breaker", "-1"],
+        ["sql", "SELECT 1", "--limit", "-1"],
+        ["predict", "IMG", "--run", "nope-s0", "--day", "1"],
+        ["export", "OUT", "--run", "nope-s0", "--day", "1"],
+        ["export", "OUT", "--run", "../../etc", "--day", "1"],
+    ],
+)
+def test_every_bad_value_is_one_line_and_exit_2(
+    argv: list[str], tmp_path: Path, capsys, monkeypatch
+) -> None:
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    (tmp_path / "FILE").write_text("not a folder")
+    cv2.imwrite(str(tmp_path / "IMG.png"), np.zeros((8, 8, 3), np.uint8))
+    subs = {"FILE": str(tmp_path / "FILE"), "IMG": str(tmp_path / "IMG.png")}
+    subs["OUT"] = str(tmp_path / "out")
+    argv = [a.replace("folder:FILE", f"folder:{subs['FILE']}") for a in argv]
+    argv = [subs.get(a, a) for a in argv]
+    if "--storage" not in argv:
+        (tmp_path / "store").mkdir(exist_ok=True)
+        argv += ["--storage", str(tmp_path / "store")]
+    with pytest.raises(SystemExit) as e:
+        code = main(argv)
+        raise SystemExit(code)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+
+
+# ---------------------------------------------------------------- other crashes
+
+
+def test_a_truncated_checkpoint_is_named_and_the_day_is_not_done(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.runs import day_done, next_day
+    from vlmvac.student import CheckpointError, checkpoint_path, load_student
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4)
+    run_day(cfg, 1)
+    path = checkpoint_path(cfg, 1)
+    assert day_done(cfg, 1)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    assert not day_done(cfg, 1) and next_day(cfg) == 1
+    with pytest.raises(CheckpointError, match=f"{path}.*does not load"):
+        load_student(cfg, 1)
+
+
+def test_a_deleted_images_folder_is_one_clear_error(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.pool.images import MissingImageError
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4, max_queries_per_day=1, gate_threshold=1.0)
+    run_day(cfg, 1)
+    shutil.rmtree(cfg.storage / "images")
+    with pytest.raises(MissingImageError, match="deleted"):
+        run_day(cfg, 2)
+
+
+def test_report_on_read_only_storage_prints_the_tables(storage: Path) -> None:
+    from vlmvac import report
+
+    def no_writes(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(report, "plot", no_writes)
+        text = report.render(storage)
+    assert "plots not written" in text and "Permission denied" in text and "replay" in text
+
+
+def test_a_huge_raw_answer_is_capped_where_it_is_stored() -> None:
+    from vlmvac.pool.rows import RAW_ANSWER_MAX, experience_row, run_keys
+    from vlmvac.teacher.query import TeacherResult
+
+    res = TeacherResult("f1", "parse_error", "x" * 2_000_000, error="over the limit")
+    row = experience_row(run_keys("r", "replay", 0, 1), res, "ab" * 32, False, None)
+    assert (
+        len(row["raw_answer"]) <= RAW_ANSWER_MAX + 40 and "2000000 characters" in row["raw_answer"]
+    )
+
+
+# ---------------------------------------------------------------- a killed backfill
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of the processes whose parent is `pid`."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            stat = (proc / "stat").read_text()
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append((int(proc.name), cmd))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(REPO))
+    argv = [sys.executable, "-m", "flows.cli", "backfill", "--methods", "naive", "--days", "3"]
+    argv += ["--storage", str(tmp_path / "store"), "--base", "scratch", "--epochs", "1"]
+    proc = subprocess.Popen(
+        argv, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        server = []
+        for _ in range(1200):  # the temporary server takes 5-60 s to start on a busy machine
+            server = [p for p, cmd in _children(proc.pid) if "uvicorn" in cmd and "prefect" in cmd]
+            if server or proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert server, "no temporary Prefect server appeared"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        for _ in range(300):
+            if not _alive(server[0]):
+                break
+            time.sleep(0.1)
+        assert not _alive(server[0]), "the temporary Prefect server outlived its backfill"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_prefect_logs_keep_a_clear_errors_message_without_its_traceback() -> None:
+    import logging
+
+    from flows.cli import _no_traceback
+    from vlmvac.teacher import TeacherUnavailable
+
+    for exc, kept in (
+        (TeacherUnavailable("the teacher failed on 6 of 6"), False),
+        (OSError(), True),
+    ):
+        try:
+            raise exc
+        except Exception:
+            record = logging.LogRecord("prefect.task_runs", 40, "", 0, "failed", (), sys.exc_info())
+        assert _no_traceback(record) and (record.exc_info is not None) == kept

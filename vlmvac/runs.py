@@ -11,10 +11,41 @@ from vlmvac.pool.rows import run_keys, run_row
 from vlmvac.student import checkpoint_path
 
 
-def register_run(cfg: RunConfig, pool: Pool | None = None) -> None:
-    """Record the run's configuration (so `serve` and `report` can find it)."""
+class RunConfigChanged(ValueError):
+    """A run with finished days asked to go on under settings that change its results."""
+
+
+def register_run(cfg: RunConfig, pool: Pool | None = None, day: int | None = None) -> None:
+    """Record the run's configuration (so `serve` and `report` can find it).
+
+    RunConfigChanged when finished days were run under settings that change results, unless
+    this is day 1 (the run starting again from the base, as `--force` does).
+    """
+    pool = pool or Pool(cfg.storage)
+    if day != 1:
+        check_unchanged(cfg, pool)
     keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0)
-    (pool or Pool(cfg.storage)).write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
+    pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
+
+
+def check_unchanged(cfg: RunConfig, pool: Pool | None = None) -> None:
+    """RunConfigChanged naming the fields when the run's finished days ran under other settings."""
+    pool = pool or Pool(cfg.storage)
+    found = pool.read("runs", "run_id = ?", [cfg.run_id]).to_pylist()
+    if not found:
+        return
+    stored = json.loads(found[-1]["config_json"])
+    changed = cfg.result_changes(stored)
+    if not changed:
+        return
+    if pool.read("daily_metrics", "run_id = ?", [cfg.run_id]).num_rows == 0:
+        return
+    mine = cfg.to_dict()
+    what = ", ".join(f"{c} {stored[c]!r} -> {mine[c]!r}" for c in changed)
+    raise RunConfigChanged(
+        f"run {cfg.run_id} has finished days under other settings ({what}); name a new run with "
+        "--run-id, or pass --force to redo every day with the new settings"
+    )
 
 
 def run_config(storage: Path, run_id: str) -> RunConfig:
@@ -26,11 +57,24 @@ def run_config(storage: Path, run_id: str) -> RunConfig:
 
 
 def day_done(cfg: RunConfig, day: int, pool: Pool | None = None) -> bool:
-    """Whether the day finished: its metrics row and its student checkpoint both exist."""
-    if not checkpoint_path(cfg, day).exists():
+    """Whether the day finished: its metrics row says no teacher request failed, and its student
+    checkpoint is whole (a truncated one is not done)."""
+    if not checkpoint_whole(checkpoint_path(cfg, day)):
         return False
     where = "run_id = ? AND day = ?"
-    return (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).num_rows > 0
+    found = (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).to_pylist()
+    return bool(found) and not any(r.get("failed") for r in found)
+
+
+def checkpoint_whole(path: Path) -> bool:
+    """Whether `path` is a complete torch checkpoint: a zip whose directory (at its end) reads."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return bool(z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 def next_day(cfg: RunConfig) -> int:
