@@ -25,7 +25,9 @@ import torch.nn.functional as F
 
 from vlmvac.student.model import STRIDE
 
-PRETRAIN_VERSION = 1  # bump when the pretraining recipe changes: it is part of the cache key
+# Bump when the pretraining recipe changes: it is part of the cache key. 2: the category head's
+# initialisation is seeded too, so a base is the same from its seed in any process.
+PRETRAIN_VERSION = 2
 _LOCK = threading.Lock()
 
 
@@ -117,9 +119,15 @@ def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = N
     ]
     arr, scales = resize_images([f.image for f in frames], student.input_size)
     boxes, empty = label_targets(labels, scales)
-    head = _CategoryHead(student.net, len(PRETRAIN_CATEGORIES), [f.classes for f in frames])
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(spec.seed)
+        head = _CategoryHead(student.net, len(PRETRAIN_CATEGORIES), [f.classes for f in frames])
     try:
-        with EnergyMeter() as meter, num_threads(threads or student._train_threads()):
+        with (
+            EnergyMeter() as meter,
+            num_threads(threads or student._train_threads()),
+            torch.random.fork_rng(devices=[]),
+        ):
             torch.manual_seed(spec.seed)
             stats = train_loop(
                 student.net,
