@@ -34,7 +34,16 @@ def run(name: str, storage: Path, seed: int, workers: int) -> dict:
 
     methods, extra = ABLATIONS[name]
     out = storage / name
-    cmd = [sys.executable, "-m", "flows.cli", "backfill", "--days", "9", "--methods", methods]
+    cmd = [
+        sys.executable,
+        "-m",
+        "vlmvac_flows.cli",
+        "backfill",
+        "--days",
+        "9",
+        "--methods",
+        methods,
+    ]
     cmd += ["--seeds", str(seed), "--workers", str(workers), "--no-plots", "--storage", str(out)]
     cmd += ["--base-dir", str(storage / "base"), *extra]
     t0 = time.perf_counter()

@@ -66,7 +66,7 @@ def cli(argv: list[str], tmp: Path, want: int = 2, limit: float = 120, env: dict
     e.update(PREFECT_HOME=str(tmp / "prefect"), PYTHONPATH=str(ROOT), **(env or {}))
     try:
         p = subprocess.run(
-            [sys.executable, "-m", "flows.cli", *argv],
+            [sys.executable, "-m", "vlmvac_flows.cli", *argv],
             cwd=ROOT,
             env=e,
             capture_output=True,

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from unittest import mock
 
-import flows  # noqa: F401  (Prefect's offline environment)
+import vlmvac_flows  # noqa: F401  (Prefect's offline environment)
 
 
 def main() -> None:
@@ -30,7 +30,8 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=2)
     a = p.parse_args()
 
-    from flows import day as flow_day
+    from vlmvac_flows import day as flow_day
+
     from vlmvac.config import RunConfig
 
     root = Path(tempfile.mkdtemp(prefix="vlmvac-ui-bench-"))
