@@ -93,6 +93,12 @@ class PRF1:
         return cls(p, r, f1, tp, fp, fn)
 
 
+def _frame_weights(dets_list, labels, weights) -> Sequence[float]:
+    if len(dets_list) != len(labels):
+        raise ValueError(f"{len(dets_list)} detections for {len(labels)} labels")
+    return [1] * len(labels) if weights is None else weights
+
+
 def evaluate(
     dets_list: Sequence[Detections],
     labels: Sequence[Label],
@@ -100,14 +106,13 @@ def evaluate(
     iou: float = 0.5,
     weights: Sequence[float] | None = None,
 ) -> PRF1:
-    """P/R/F1 over all frames' boxes at confidence >= conf and IoU >= iou (the paper's F1).
+    """Micro P/R/F1 over all frames' boxes at confidence >= conf and IoU >= iou.
 
     `weights` (one per frame) make the counts an estimate for a larger population, e.g. 1/fraction
-    for frames that are a random sample of their kind.
+    for frames that are a random sample of their kind. `evaluate_paper` is the paper's
+    class-averaged F1.
     """
-    if len(dets_list) != len(labels):
-        raise ValueError(f"{len(dets_list)} detections for {len(labels)} labels")
-    weights = [1] * len(labels) if weights is None else weights
+    weights = _frame_weights(dets_list, labels, weights)
     tp = fp = fn = 0
     for d, lab, w in zip(dets_list, labels, weights, strict=True):
         t, f, n = match(d, lab.boxes, lab.classes, conf, iou)
@@ -128,9 +133,7 @@ def evaluate_paper(
     Only classes with at least one labelled box count (as in ultralytics); a class with labels but
     no prediction has P = R = 0. The counts returned are the totals over classes.
     """
-    if len(dets_list) != len(labels):
-        raise ValueError(f"{len(dets_list)} detections for {len(labels)} labels")
-    weights = [1] * len(labels) if weights is None else weights
+    weights = _frame_weights(dets_list, labels, weights)
     tp, fp, n_true = np.zeros(n_classes), np.zeros(n_classes), np.zeros(n_classes)
     for d, lab, w in zip(dets_list, labels, weights, strict=True):
         keep = np.asarray(d.scores).reshape(-1) >= conf
