@@ -95,8 +95,13 @@ def floor_texture(room: str, image_size: int) -> np.ndarray:
     """The room's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
     if room not in _BUILDERS:
         raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
-    rng = np.random.default_rng([_TEXTURE_SEED, ROOMS.index(room), image_size])
-    tex = np.clip(_BUILDERS[room](rng, 2 * image_size), 0, 255).round().astype(np.uint8)
+    return bake_texture(_BUILDERS[room], ROOMS.index(room), image_size)
+
+
+def bake_texture(builder, stream: int, image_size: int) -> np.ndarray:
+    """A builder's float texture of side 2*image_size as read-only uint8, seeded by its stream."""
+    rng = np.random.default_rng([_TEXTURE_SEED, stream, image_size])
+    tex = np.clip(builder(rng, 2 * image_size), 0, 255).round().astype(np.uint8)
     tex.setflags(write=False)
     return tex
 

@@ -7,7 +7,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from vlmvac.world.floors import _TEXTURE_SEED, _smooth_noise, cut_view, pose_texture
+from vlmvac.world.floors import _smooth_noise, bake_texture, cut_view, pose_texture
 
 PRETRAIN_FLOORS = (
     "ceramic tiles",
@@ -191,10 +191,7 @@ def pretrain_floor_texture(floor: str, image_size: int) -> np.ndarray:
     """The floor's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
     if floor not in _BUILDERS:
         raise ValueError(f"unknown floor {floor!r}; choose from {', '.join(PRETRAIN_FLOORS)}")
-    rng = np.random.default_rng([_TEXTURE_SEED, _STREAM + PRETRAIN_FLOORS.index(floor), image_size])
-    tex = np.clip(_BUILDERS[floor](rng, 2 * image_size), 0, 255).round().astype(np.uint8)
-    tex.setflags(write=False)
-    return tex
+    return bake_texture(_BUILDERS[floor], _STREAM + PRETRAIN_FLOORS.index(floor), image_size)
 
 
 @lru_cache(maxsize=32)
