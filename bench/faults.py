@@ -29,21 +29,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from openai_stub import Error, Hang, OpenAIStub, Raw, Reply  # noqa: E402
+from tiny import TINY as TEST_TINY  # noqa: E402
 
 from vlmvac.config import RunConfig  # noqa: E402
 from vlmvac.pool import Pool  # noqa: E402
 
 GOOD = "nails, avoid, 2, wooden floor"
-TINY = dict(
-    method="naive",
-    frames_per_day=6,
-    image_size=96,
-    epochs=1,
-    embedder="tfidf",
-    threads=1,
-    holdout_frames=0,
-    base="scratch",
-)
+# The tests' tiny run, smaller still: 6 frames, no held-out scoring, no base to pretrain.
+TINY = {**TEST_TINY, "method": "naive", "frames_per_day": 6, "holdout_frames": 0, "base": "scratch"}
 
 
 class Outcome(Exception):
