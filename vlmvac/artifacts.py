@@ -129,15 +129,10 @@ def _window(rows: list[dict]) -> tuple[int, int]:
 
 def _plots_markdown(rows: list[dict]) -> str:
     """The F1, energy and query plots as markdown images with data: URIs."""
-    import matplotlib.pyplot as plt
-
     from vlmvac.report_html import data_uri, figure_png
 
     out = []
-    for key, fig in report.figures(rows).items():
-        if key not in PLOTS:
-            plt.close(fig)
-            continue
+    for key, fig in report.figures(rows, keys=tuple(PLOTS)).items():
         fig.set_dpi(PLOT_DPI)  # savefig's default dpi is the figure's
         out.append(f"![{PLOTS[key]}]({data_uri(figure_png(fig))})")
     return "\n\n".join(out)

@@ -232,9 +232,9 @@ def per_day_table(rows: list[dict]) -> str:
     return format_table(PER_DAY_HEADER, per_day_rows(rows))
 
 
-def figures(rows: list[dict]) -> dict:
+def figures(rows: list[dict], keys: tuple[str, ...] | None = None) -> dict:
     """Matplotlib figures of F1, paper-F1, energy and query % per day (mean over seeds, std band
-    when >1 seed), keyed f1, f1_paper, energy, queries; the caller closes them."""
+    when >1 seed), keyed f1, f1_paper, energy, queries (or only `keys`); the caller closes them."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -253,6 +253,8 @@ def figures(rows: list[dict]) -> dict:
     sources = ",".join(sorted({r["energy_source"] for r in rows}))
     out = {}
     for key, (title, get) in series.items():
+        if keys is not None and key not in keys:
+            continue
         fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
         for method in sorted({r["method"] for r in rows}):
             days = sorted({r["day"] for r in rows if r["method"] == method})
