@@ -253,9 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     checked_config(args)  # every name and range, before anything is written
     args.progress = configure(args)  # before prefect is imported
     if threading.current_thread() is threading.main_thread():
+        from .reaper import start_reaper
         from .serve import reap_on_signal
 
         reap_on_signal()
+        start_reaper()  # and after SIGKILL, which no handler sees
     for name in ("prefect.task_runs", "prefect.flow_runs"):
         logging.getLogger(name).addFilter(_no_traceback)
     try:

@@ -94,10 +94,14 @@ def _nightly_name() -> str:
 
 
 @flow(name="operating-day", flow_run_name=_day_name)
-def operating_day(config: RunConfigModel, day: int) -> dict:
-    """One day: ingest -> gate -> query teacher -> append to pool -> evaluate -> buffer -> fine-tune."""
+def operating_day(config: RunConfigModel, day: int, restart: bool = False) -> dict:
+    """One day: ingest -> gate -> query teacher -> append to pool -> evaluate -> buffer -> fine-tune.
+
+    restart: this is day 1 of redoing every day, so changed settings replace the stored ones.
+    """
     cfg = run_config(config)
-    d = Day.start(cfg, day, build_backends(cfg, api_key=_api_key(cfg)), progress=PROGRESS[0])
+    backends = build_backends(cfg, api_key=_api_key(cfg))
+    d = Day.start(cfg, day, backends, progress=PROGRESS[0], restart=restart)
     ing = ingest(d)
     gated = gate(d, ing)
     results = query_teacher.with_options(timeout_seconds=cfg.query_timeout_s)(d, ing, gated)
@@ -141,7 +145,7 @@ def _run_days(
             logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
             progress.day_done(cfg.run_id, day, None)
             continue
-        rows.append(operating_day(cfg.to_dict(), day))
+        rows.append(operating_day(cfg.to_dict(), day, restart=force and day == 1))
         progress.day_done(cfg.run_id, day, rows[-1])
         if rows[-1].get("failed"):
             logger.warning(

@@ -101,9 +101,10 @@ def checked_config(args: argparse.Namespace) -> None:
         _check_cron(args)
     try:
         for run in _runs(args, cfg):
-            if not getattr(args, "force", False):
-                check_unchanged(run)
-            if getattr(args, "day", None) is not None:
+            day = getattr(args, "day", None)
+            if not getattr(args, "force", False):  # a backfill's --force redoes every day
+                check_unchanged(run, day)
+            if day is not None:
                 _check_day(args, run)
     except RunConfigChanged as e:
         args.parser.error(str(e))
@@ -128,12 +129,13 @@ def _runs(args: argparse.Namespace, cfg: RunConfig) -> list[RunConfig]:
     ]
 
 
-def check_unchanged(cfg: RunConfig) -> None:
-    """RunConfigChanged when the run's finished days ran under other settings (see vlmvac.runs)."""
+def check_unchanged(cfg: RunConfig, day: int | None = None) -> None:
+    """RunConfigChanged when the run's finished days (other than `day`) ran under other settings
+    (see vlmvac.runs)."""
     from vlmvac.runs import check_unchanged as check
 
     if cfg.storage.is_dir():
-        check(cfg)
+        check(cfg, day=day)
 
 
 def _check_day(args: argparse.Namespace, cfg: RunConfig) -> None:

@@ -738,6 +738,28 @@ def test_a_changed_setting_on_a_finished_run_is_refused(tmp_path: Path, capsys) 
         main(argv)
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and len(err.splitlines()) == 1 and "--run-id" in err
+    argv[2] = "1"  # redoing day 1 alone would leave day 2 under the old settings
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "--run-id" in err
+
+
+def test_day_one_under_other_settings_never_relabels_the_later_days(tmp_path: Path) -> None:
+    from vlmvac.day import run_day
+    from vlmvac.runs import RunConfigChanged, run_config
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4, epochs=0)
+    run_day(cfg, 1)
+    changed = _world_cfg(tmp_path, frames_per_day=5, epochs=0)
+    run_day(changed, 1)  # only day 1 has finished: redoing it under new settings is fine
+    assert run_config(cfg.storage, cfg.run_id).frames_per_day == 5
+    run_day(changed, 2)
+    with pytest.raises(RunConfigChanged, match="frames_per_day 5 -> 4"):
+        run_day(cfg, 1)  # day 2 ran under 5 frames: the stored config must keep saying so
+    assert run_config(cfg.storage, cfg.run_id).frames_per_day == 5
+    run_day(cfg, 1, restart=True)  # a backfill --force redoing every day from day 1
+    assert run_config(cfg.storage, cfg.run_id).frames_per_day == 4
 
 
 # ---------------------------------------------------------------- the CLI: one line, exit 2
@@ -877,7 +899,8 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path, sig) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
     env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(REPO))
     argv = [sys.executable, "-m", "flows.cli", "backfill", "--methods", "naive", "--days", "3"]
@@ -893,7 +916,7 @@ def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path) -
                 break
             time.sleep(0.1)
         assert server, "no temporary Prefect server appeared"
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         proc.wait(timeout=60)
         for _ in range(300):
             if not _alive(server[0]):

@@ -70,12 +70,18 @@ class Day:
 
     @classmethod
     def start(
-        cls, cfg: RunConfig, day: int, backends: Backends | None = None, progress: bool = False
+        cls,
+        cfg: RunConfig,
+        day: int,
+        backends: Backends | None = None,
+        progress: bool = False,
+        restart: bool = False,
     ) -> Day:
-        """Pin torch's threads, build the backends (unless given) and register the run."""
+        """Pin torch's threads, build the backends (unless given) and register the run
+        (`restart`: day 1 of redoing every day, so other settings may replace the stored ones)."""
         set_threads(cfg.threads)
         backends = backends or build_backends(cfg)
-        register_run(cfg, backends.pool, day)
+        register_run(cfg, backends.pool, day, restart=restart)
         return cls(cfg, day, backends, progress)
 
     @property
@@ -404,7 +410,11 @@ class Day:
 
 
 def run_day(
-    cfg: RunConfig, day: int, backends: Backends | None = None, progress: bool = False
+    cfg: RunConfig,
+    day: int,
+    backends: Backends | None = None,
+    progress: bool = False,
+    restart: bool = False,
 ) -> dict:
     """Run one operating day in plain Python (backends: fakes for tests); its metrics row."""
-    return Day.start(cfg, day, backends, progress).run()
+    return Day.start(cfg, day, backends, progress, restart=restart).run()

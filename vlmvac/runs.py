@@ -15,21 +15,24 @@ class RunConfigChanged(ValueError):
     """A run with finished days asked to go on under settings that change its results."""
 
 
-def register_run(cfg: RunConfig, pool: Pool | None = None, day: int | None = None) -> None:
+def register_run(
+    cfg: RunConfig, pool: Pool | None = None, day: int | None = None, restart: bool = False
+) -> None:
     """Record the run's configuration (so `serve` and `report` can find it).
 
-    RunConfigChanged when finished days were run under settings that change results, unless
-    this is day 1 (the run starting again from the base, as `--force` does).
+    RunConfigChanged when days other than `day` finished under settings that change results,
+    unless `restart` (a backfill redoing every day from day 1, as `--force` does).
     """
     pool = pool or Pool(cfg.storage)
-    if day != 1:
-        check_unchanged(cfg, pool)
+    if not restart:
+        check_unchanged(cfg, pool, day)
     keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0)
     pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
 
 
-def check_unchanged(cfg: RunConfig, pool: Pool | None = None) -> None:
-    """RunConfigChanged naming the fields when the run's finished days ran under other settings."""
+def check_unchanged(cfg: RunConfig, pool: Pool | None = None, day: int | None = None) -> None:
+    """RunConfigChanged naming the fields when the run has finished days (other than `day`, the
+    one about to be redone) that ran under other settings."""
     pool = pool or Pool(cfg.storage)
     found = pool.read("runs", "run_id = ?", [cfg.run_id]).to_pylist()
     if not found:
@@ -38,13 +41,14 @@ def check_unchanged(cfg: RunConfig, pool: Pool | None = None) -> None:
     changed = cfg.result_changes(stored)
     if not changed:
         return
-    if pool.read("daily_metrics", "run_id = ?", [cfg.run_id]).num_rows == 0:
+    days = set(pool.read("daily_metrics", "run_id = ?", [cfg.run_id]).column("day").to_pylist())
+    if not days - {day}:
         return
     mine = cfg.to_dict()
     what = ", ".join(f"{c} {stored[c]!r} -> {mine[c]!r}" for c in changed)
     raise RunConfigChanged(
         f"run {cfg.run_id} has finished days under other settings ({what}); name a new run with "
-        "--run-id, or pass --force to redo every day with the new settings"
+        "--run-id, or backfill with --force to redo every day with the new settings"
     )
 
 
