@@ -223,6 +223,11 @@ class RunConfig:
         results=False,
     )
     run_id: str = _opt("", "the run's name (default: METHOD-sSEED)", results=False)
+    robot_id: str = _opt(
+        "robot-0",
+        "the robot this run belongs to: its own home in the synthetic world (robot-0's is the "
+        "paper's) and its own partitions in every table",
+    )
 
     def __post_init__(self) -> None:
         self.storage = Path(self.storage)
@@ -237,10 +242,11 @@ class RunConfig:
         from vlmvac.pool.store import check_run_id
 
         check_names(self)
-        try:
-            check_run_id(self.run_id)
-        except ValueError as e:
-            raise ConfigError("run_id", str(e)) from None
+        for name in ("run_id", "robot_id"):
+            try:
+                check_run_id(getattr(self, name))
+            except ValueError as e:
+                raise ConfigError(name, str(e).replace("run_id", name)) from None
 
     @property
     def audit(self) -> float:
