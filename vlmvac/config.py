@@ -18,6 +18,7 @@ PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
 DEVICES = ("cpu", "cuda")
+DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 
 
 class ConfigError(ValueError):
@@ -222,9 +223,11 @@ class RunConfig:
         "./storage)",
         results=False,
     )
-    run_id: str = _opt("", "the run's name (default: METHOD-sSEED)", results=False)
+    run_id: str = _opt(
+        "", "the run's name (default: METHOD-sSEED, ROBOT-METHOD-sSEED past robot-0)", results=False
+    )
     robot_id: str = _opt(
-        "robot-0",
+        DEFAULT_ROBOT,
         "the robot this run belongs to: its own home in the synthetic world (robot-0's is the "
         "paper's) and its own partitions in every table",
     )
@@ -233,6 +236,8 @@ class RunConfig:
         self.storage = Path(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
+            if self.robot_id != DEFAULT_ROBOT:  # run ids stay unique across a fleet
+                self.run_id = f"{self.robot_id}-{self.run_id}"
         for f in fields(self):
             _check(f.name, getattr(self, f.name), f.metadata)
         if self.device == "cuda" and self.student == "builtin":
