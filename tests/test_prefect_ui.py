@@ -1,11 +1,14 @@
 """A 2-day backfill against a real `prefect server start` on loopback: its artifacts through the
 API, and a day's artifact page in the Prefect UI in the system Chromium.
 
-Set VLMVAC_SCREENSHOT_DIR to keep the screenshot (how docs/img/prefect-ui.png is made).
+Set VLMVAC_SCREENSHOT_DIR to keep the screenshot (how docs/img/prefect-ui.png is made), and
+VLMVAC_UI_RUN to a JSON object of run settings over the tiny ones, with "days", for a run worth
+looking at, e.g. '{"days": 4, "frames_per_day": 150, "epochs": 8, "base": "pretrained"}'.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -64,19 +67,21 @@ def backfilled(server, tmp_path_factory):
 
     from flows.day import backfill
 
-    cfg = tiny_config(tmp_path_factory.mktemp("storage"), holdout_frames=4)
+    over = json.loads(os.environ.get("VLMVAC_UI_RUN") or "{}")
+    days = over.pop("days", 2)
+    cfg = tiny_config(tmp_path_factory.mktemp("storage"), **{"holdout_frames": 4, **over})
     with temporary_settings({PREFECT_API_URL: f"{server}/api"}):
-        rows = backfill(cfg.to_dict(), days=2, methods=["replay"], seeds=[0])
+        rows = backfill(cfg.to_dict(), days=days, methods=["replay"], seeds=[0])
         with get_client(sync_client=True) as client:
             artifacts = client.read_artifacts()
-    assert [r["day"] for r in rows] == [1, 2]
-    return server, artifacts
+    assert [r["day"] for r in rows] == list(range(1, days + 1))
+    return server, artifacts, days
 
 
 def test_each_day_has_its_artifacts_and_the_backfill_its_progress(backfilled):
-    _, artifacts = backfilled
+    _, artifacts, days = backfilled
     by_key = {a.key: a for a in artifacts if a.key}
-    for day in (1, 2):
+    for day in range(1, days + 1):
         table = by_key[f"replay-s0-day-{day}-metrics"]
         assert table.type == "table"
         assert '"f1"' in str(table.data) or "'f1'" in str(table.data)
@@ -84,9 +89,9 @@ def test_each_day_has_its_artifacts_and_the_backfill_its_progress(backfilled):
         assert md.type == "markdown"
         assert "F1" in md.data and "data:image/png;base64," in md.data
         assert f"replay-s0 day {day}" in md.data
-    progress = by_key["backfill-replay-s0-2d-progress"]
+    progress = by_key[f"backfill-replay-s0-{days}d-progress"]
     assert progress.type == "progress" and float(progress.data) == 100.0
-    final = by_key["backfill-replay-s0-2d-table-one"]
+    final = by_key[f"backfill-replay-s0-{days}d-table-one"]
     assert final.type == "markdown" and "Table I" in final.data and "| replay |" in final.data
 
 
@@ -94,8 +99,8 @@ def test_each_day_has_its_artifacts_and_the_backfill_its_progress(backfilled):
 def test_a_days_artifact_page_in_the_prefect_ui(backfilled, browser, tmp_path):  # noqa: F811
     from playwright.sync_api import expect
 
-    server, artifacts = backfilled
-    md = next(a for a in artifacts if a.key == "replay-s0-day-2-report")
+    server, artifacts, days = backfilled
+    md = next(a for a in artifacts if a.key == f"replay-s0-day-{days}-report")
     page, requests = open_offline(
         browser, f"{server}/artifacts/artifact/{md.id}", allow_loopback=True
     )
