@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
+from vlmvac.storage import is_remote
 
 from .terminal import rich_wanted, runs_progress
 
@@ -48,7 +50,8 @@ def _print_report(storage, plots: bool) -> None:
 
     from .terminal import print_rich_table
 
-    rows = report.load_metrics(check_storage(storage))
+    storage = check_storage(storage)
+    rows = report.load_metrics(storage)
     if not rows:
         print(report.render(storage, plots=plots))
         return
@@ -137,7 +140,9 @@ def cmd_cluster_eval(args: argparse.Namespace) -> int:
     from vlmvac.cluster_eval import run_cluster_eval, store_cluster_eval
     from vlmvac.pool.catalog import format_result
 
-    mosaics = args.storage / "report" / f"clusters-s{args.seed}"
+    # drawings go beside the pool locally, to ./report for object storage
+    local = Path("report") if is_remote(args.storage) else args.storage / "report"
+    mosaics = local / f"clusters-s{args.seed}"
     res = run_cluster_eval(
         frames=args.frames,
         clusters=args.clusters,
@@ -171,7 +176,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
     cfg = run_config(args.storage, args.run)
     student = load_student(cfg, args.day)
-    out_dir = args.out or args.storage / "predictions" / f"{args.run}-day-{args.day}"
+    local = Path("predictions") if is_remote(args.storage) else args.storage / "predictions"
+    out_dir = args.out or local / f"{args.run}-day-{args.day}"
     for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
         if p.detections is None:
             print(f"{p.path}: skipped ({p.error})")

@@ -12,6 +12,7 @@ import typing
 from dataclasses import MISSING, fields
 
 from vlmvac.config import ConfigError, RunConfig
+from vlmvac.storage import location
 
 # Fields that name one run: commands that run several (--methods x --seeds) set them per run.
 PER_RUN = ("method", "seed", "run_id")
@@ -41,7 +42,7 @@ def _add_field(p: argparse.ArgumentParser, name: str, default: typing.Any = MISS
     help_ = f.metadata["help"].replace("%", "%%")
     if "(default:" not in help_:
         help_ += f" (default: {default})"
-    kind = _field_type(typing.get_type_hints(RunConfig)[name])
+    kind = location if name == "storage" else _field_type(typing.get_type_hints(RunConfig)[name])
     p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=default, help=help_)
 
 

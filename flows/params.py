@@ -14,13 +14,14 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from vlmvac.config import ConfigError, RunConfig
+from vlmvac.storage import RemotePath, StoragePath
 
 _HINTS = typing.get_type_hints(RunConfig)
 
 
 def _field(f: Any) -> tuple[Any, Any]:
     """The pydantic (type, Field) of one RunConfig field: its help, bounds and choices."""
-    hint = str if _HINTS[f.name] is Path else _HINTS[f.name]
+    hint = str if _HINTS[f.name] in (Path, StoragePath) else _HINTS[f.name]
     meta = f.metadata
     if meta.get("choices"):
         hint = Literal[tuple(meta["choices"])]
@@ -30,7 +31,7 @@ def _field(f: Any) -> tuple[Any, Any]:
 
         def default() -> Any:
             v = factory()
-            return str(v) if isinstance(v, Path) else v
+            return str(v) if isinstance(v, (Path, RemotePath)) else v
 
         return hint, Field(default_factory=default, description=meta["help"], **bounds)
     return hint, Field(default=f.default, description=meta["help"], **bounds)

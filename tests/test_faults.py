@@ -211,7 +211,15 @@ def test_sql_ctrl_c_stops_a_runaway_query(storage: Path) -> None:
 
 
 def test_a_stray_file_in_a_partition_is_not_counted(storage: Path) -> None:
-    part = storage / "pool" / "experiences" / "run_id=replay-s0" / "day=1" / "part-0.parquet"
+    part = (
+        storage
+        / "pool"
+        / "experiences"
+        / "robot_id=robot-0"
+        / "run_id=replay-s0"
+        / "day=1"
+        / "part-0.parquet"
+    )
     q = "SELECT count(*) FROM experiences"
     before = (query_readonly(storage, q)[1], Pool(storage).read("experiences").num_rows)
     shutil.copy(part, part.with_name("part-0 (copy).parquet"))
@@ -222,7 +230,15 @@ def test_a_stray_file_in_a_partition_is_not_counted(storage: Path) -> None:
     assert pool.read("experiences").num_rows == before[1] == 12
     assert pool.sql(q).column(0).to_pylist() == [12]
     assert pool.read("experiences", "run_id = ? AND day = ?", ["replay-s0", 1]).num_rows == 3
-    metrics = storage / "pool" / "daily_metrics" / "run_id=naive-s0" / "day=2" / "part-0.parquet"
+    metrics = (
+        storage
+        / "pool"
+        / "daily_metrics"
+        / "robot_id=robot-0"
+        / "run_id=naive-s0"
+        / "day=2"
+        / "part-0.parquet"
+    )
     shutil.copy(metrics, metrics.with_name("part-0 (copy).parquet"))
     from vlmvac.report import load_metrics
 
@@ -277,7 +293,15 @@ def _truncate(path: Path) -> None:
 def test_a_damaged_partition_names_itself_only_where_it_is_read(
     storage: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    bad = storage / "pool" / "experiences" / "run_id=naive-s0" / "day=2" / "part-0.parquet"
+    bad = (
+        storage
+        / "pool"
+        / "experiences"
+        / "robot_id=robot-0"
+        / "run_id=naive-s0"
+        / "day=2"
+        / "part-0.parquet"
+    )
     _truncate(bad)
     assert query_readonly(storage, "SELECT 42")[1] == [(42,)]
     assert query_readonly(storage, "SELECT count(*) FROM frames")[1] == [(16,)]
@@ -308,7 +332,15 @@ def test_a_damaged_partition_names_itself_only_where_it_is_read(
 
 
 def test_damage_inside_a_file_is_found_when_a_scan_fails(storage: Path) -> None:
-    bad = storage / "pool" / "frames" / "run_id=replay-s0" / "day=1" / "part-0.parquet"
+    bad = (
+        storage
+        / "pool"
+        / "frames"
+        / "robot_id=robot-0"
+        / "run_id=replay-s0"
+        / "day=1"
+        / "part-0.parquet"
+    )
     data = bytearray(bad.read_bytes())
     for i in range(4, len(data) // 2):  # data pages garbled, the footer intact
         data[i] = 0xA5

@@ -35,8 +35,8 @@ RUN = "replay-s0"
 NOW = dt.datetime(2026, 12, 1, 12, 0, tzinfo=dt.timezone.utc)
 
 
-def keys(day: int, run: str = RUN) -> dict:
-    return {"run_id": run, "method": "replay", "seed": 0, "day": day}
+def keys(day: int, run: str = RUN, robot: str = "robot-0") -> dict:
+    return {"robot_id": robot, "run_id": run, "method": "replay", "seed": 0, "day": day}
 
 
 def sample_rows(table: str, n: int, day: int = 1, run: str = RUN) -> list[dict]:
@@ -125,7 +125,10 @@ def test_round_trip(pool: Pool, table: str) -> None:
     day = 0 if table == "runs" else 3
     rows = sample_rows(table, 4, day)
     path = pool.write_day(table, RUN, day, rows)
-    assert path == pool.dir / table / f"run_id={RUN}" / f"day={day}" / "part-0.parquet"
+    assert (
+        path
+        == pool.dir / table / "robot_id=robot-0" / f"run_id={RUN}" / f"day={day}" / "part-0.parquet"
+    )
     got = pool.read(table)
     assert got.schema == TABLES[table]
     assert got.num_rows == 4
@@ -367,7 +370,7 @@ def test_readonly_accepts_reads(tmp_path: Path) -> None:
     sql = "WITH e AS (SELECT * FROM experiences) SELECT item FROM e WHERE item != 'copy' LIMIT 1"
     assert query_readonly(tmp_path, sql)[1] == [("nail",)]
     assert query_readonly(tmp_path, "SELECT count(*) FROM frames")[1] == [(0,)]
-    assert query_readonly(tmp_path, "DESCRIBE buffer")[1][0][0] == "run_id"
+    assert query_readonly(tmp_path, "DESCRIBE buffer")[1][0][0] == "robot_id"
     assert ("frames",) in query_readonly(tmp_path, "SHOW TABLES")[1]
     assert query_readonly(tmp_path, "PRAGMA table_info('runs')")[1]
     assert query_readonly(tmp_path, "EXPLAIN SELECT * FROM frames")[1]

@@ -161,7 +161,7 @@ def build_backends(cfg: RunConfig, api_key: str | None = None, **given: Any) -> 
     if unknown:
         raise TypeError(f"Backends has no {', '.join(sorted(unknown))}")
     make: dict[str, Callable[[], Any]] = {
-        "pool": lambda: Pool(cfg.storage),
+        "pool": lambda: Pool(cfg.storage, robot_id=cfg.robot_id),
         "source": lambda: make_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size),
         "student": lambda: STUDENTS[cfg.student](),
         "teacher": lambda: TEACHERS[cfg.teacher](cfg, api_key),

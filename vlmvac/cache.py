@@ -1,31 +1,21 @@
-"""Atomic file writes, and a disk cache of JSON values under sha256 keys (one file per key)."""
+"""Atomic writes, and a cache of JSON values under sha256 keys (one file per key), local or S3."""
 
 from __future__ import annotations
 
 import hashlib
 import json
 import logging
-import os
-import tempfile
-from pathlib import Path
 from typing import Any
+
+from vlmvac.storage import StoragePath, location, write_bytes
 
 log = logging.getLogger(__name__)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` via a temp file in the same dir, fsync and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def atomic_write_bytes(path: StoragePath, data: bytes) -> None:
+    """Write `data` to `path` whole: a temp file in the same dir, fsync and os.replace (locally),
+    or one PUT (object storage)."""
+    write_bytes(path, data)
 
 
 def json_key(*parts: Any) -> str:
@@ -36,10 +26,10 @@ def json_key(*parts: Any) -> str:
 class JsonCache:
     """JSON files under `root` (`root/ab/abcdef....json`); a corrupt file reads as a miss."""
 
-    def __init__(self, root: Path | str):
-        self.root = Path(root)
+    def __init__(self, root: StoragePath | str):
+        self.root = location(root)
 
-    def path(self, key: str) -> Path:
+    def path(self, key: str) -> StoragePath:
         """The file that holds `key`."""
         if not key or not all(c in "0123456789abcdef" for c in key):
             raise ValueError(f"cache keys are lower-case hex digests, got {key!r}")

@@ -11,8 +11,9 @@ from __future__ import annotations
 import operator
 import os
 from dataclasses import asdict, dataclass, field, fields
-from pathlib import Path
 from typing import Any
+
+from vlmvac.storage import StoragePath, location
 
 PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
@@ -29,9 +30,9 @@ class ConfigError(ValueError):
         self.field = field
 
 
-def default_storage() -> Path:
-    """`$VLMVAC_STORAGE`, else `./storage`."""
-    return Path(os.environ.get("VLMVAC_STORAGE", "storage"))
+def default_storage() -> StoragePath:
+    """`$VLMVAC_STORAGE`, else `./storage` (a local Path, or a RemotePath for s3://...)."""
+    return location(os.environ.get("VLMVAC_STORAGE", "storage"))
 
 
 def _opt(default: Any, help: str, **checks: Any) -> Any:
@@ -217,10 +218,10 @@ class RunConfig:
         results=False,
     )
     threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0, results=False)
-    storage: Path = _opt(
+    storage: StoragePath = _opt(
         default_storage,
-        "data root: Parquet pool, DuckDB catalog, checkpoints (default: $VLMVAC_STORAGE or "
-        "./storage)",
+        "data root: a folder, file://PATH or s3://BUCKET/PREFIX; Parquet pool, images, "
+        "checkpoints, caches (default: $VLMVAC_STORAGE or ./storage)",
         results=False,
     )
     run_id: str = _opt(
@@ -233,7 +234,7 @@ class RunConfig:
     )
 
     def __post_init__(self) -> None:
-        self.storage = Path(self.storage)
+        self.storage = location(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
             if self.robot_id != DEFAULT_ROBOT:  # run ids stay unique across a fleet

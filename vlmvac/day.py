@@ -87,7 +87,8 @@ class Day:
     @property
     def keys(self) -> dict:
         """The key columns of the day's rows."""
-        return rows.run_keys(self.cfg.run_id, self.cfg.method, self.cfg.seed, self.day)
+        cfg = self.cfg
+        return rows.run_keys(cfg.run_id, cfg.method, cfg.seed, self.day, cfg.robot_id)
 
     def run(self) -> dict:
         """Every step in order, without Prefect; returns the day's `daily_metrics` row."""

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from vlmvac.storage import RemotePath, StoragePath, location
 
 BLOCKS = ((1, 3), (4, 6), (7, 9))
 # The paper's Table I (VLM-Vac, ICRA 2025): F1 over days 4-9 and the GPU energy relative to
@@ -280,16 +283,23 @@ def figures(rows: list[dict], keys: tuple[str, ...] | None = None) -> dict:
     return out
 
 
-def plot(rows: list[dict], out_dir: Path) -> list[Path]:
-    """PNG plots of F1, paper-F1, energy and query % per day (see `figures`) under out_dir."""
+def plot(rows: list[dict], out_dir: str | Path | RemotePath) -> list[StoragePath]:
+    """PNG plots of F1, paper-F1, energy and query % per day (see `figures`) under out_dir
+    (a folder, or an s3:// prefix: each plot one object)."""
     figs = figures(rows)  # selects the Agg backend before pyplot is imported here
     import matplotlib.pyplot as plt
 
+    out_dir = location(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for key, fig in figs.items():
         path = out_dir / f"{key}_per_day.png"
-        fig.savefig(path)
+        if isinstance(path, RemotePath):
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png")
+            path.write_bytes(buf.getvalue())
+        else:
+            fig.savefig(path)
         plt.close(fig)
         paths.append(path)
     return paths
@@ -345,7 +355,7 @@ def render(storage: Path, plots: bool = True) -> str:
         ]
     if plots:
         try:
-            paths = plot(rows, Path(storage) / "report")
+            paths = plot(rows, location(storage) / "report")
             parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
         except OSError as e:  # read-only storage: the tables still print
             parts += ["", f"plots not written ({type(e).__name__}: {e.strerror or e}); --no-plots"]

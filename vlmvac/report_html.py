@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vlmvac import report
+from vlmvac.storage import location
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -354,7 +355,7 @@ def build_html(
     """The whole report as one HTML document; a page that says so when there is no data."""
     from vlmvac.pool import Pool
 
-    storage = Path(storage)
+    storage = location(storage)
     rows = report.load_metrics(storage)
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     head = (

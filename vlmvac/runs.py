@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from vlmvac.config import RunConfig
 from vlmvac.pool import Pool
 from vlmvac.pool.rows import run_keys, run_row
+from vlmvac.storage import RemotePath, StoragePath
 from vlmvac.student import checkpoint_path
 
 
@@ -23,17 +23,17 @@ def register_run(
     RunConfigChanged when days other than `day` finished under settings that change results,
     unless `restart` (a backfill redoing every day from day 1, as `--force` does).
     """
-    pool = pool or Pool(cfg.storage)
+    pool = pool or Pool(cfg.storage, cfg.robot_id)
     if not restart:
         check_unchanged(cfg, pool, day)
-    keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0)
+    keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0, cfg.robot_id)
     pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
 
 
 def check_unchanged(cfg: RunConfig, pool: Pool | None = None, day: int | None = None) -> None:
     """RunConfigChanged naming the fields when the run has finished days (other than `day`, the
     one about to be redone) that ran under other settings."""
-    pool = pool or Pool(cfg.storage)
+    pool = pool or Pool(cfg.storage, cfg.robot_id)
     found = pool.read("runs", "run_id = ?", [cfg.run_id]).to_pylist()
     if not found:
         return
@@ -52,7 +52,7 @@ def check_unchanged(cfg: RunConfig, pool: Pool | None = None, day: int | None = 
     )
 
 
-def run_config(storage: Path, run_id: str) -> RunConfig:
+def run_config(storage: StoragePath | str, run_id: str) -> RunConfig:
     """The configuration a run was registered with (its storage root is the one given)."""
     rows = Pool(storage).read("runs", "run_id = ?", [run_id]).to_pylist()
     if not rows:
@@ -66,15 +66,22 @@ def day_done(cfg: RunConfig, day: int, pool: Pool | None = None) -> bool:
     if not checkpoint_whole(checkpoint_path(cfg, day)):
         return False
     where = "run_id = ? AND day = ?"
-    found = (pool or Pool(cfg.storage)).read("daily_metrics", where, [cfg.run_id, day]).to_pylist()
+    found = (
+        (pool or Pool(cfg.storage, cfg.robot_id))
+        .read("daily_metrics", where, [cfg.run_id, day])
+        .to_pylist()
+    )
     return bool(found) and not any(r.get("failed") for r in found)
 
 
-def checkpoint_whole(path: Path) -> bool:
+def checkpoint_whole(path: StoragePath) -> bool:
     """Whether `path` is a complete torch checkpoint: a zip whose directory (at its end) reads."""
     import zipfile
 
     try:
+        if isinstance(path, RemotePath):
+            with path.fs.open(path.path, "rb") as f, zipfile.ZipFile(f) as z:
+                return bool(z.namelist())
         with zipfile.ZipFile(path) as z:
             return bool(z.namelist())
     except (OSError, zipfile.BadZipFile):
@@ -83,7 +90,7 @@ def checkpoint_whole(path: Path) -> bool:
 
 def next_day(cfg: RunConfig) -> int:
     """The first day of the run that has not finished (days run in order)."""
-    pool = Pool(cfg.storage)
+    pool = Pool(cfg.storage, cfg.robot_id)
     day = 1
     while day_done(cfg, day, pool):
         day += 1

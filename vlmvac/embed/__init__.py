@@ -10,6 +10,7 @@ from typing import Protocol
 import numpy as np
 
 from vlmvac.cache import JsonCache, json_key
+from vlmvac.storage import location
 from vlmvac.types import Label
 
 
@@ -142,7 +143,7 @@ class OpenAIEmbedder:
             raise RuntimeError("OpenAI embeddings need OPENAI_API_KEY (or --embedder minilm|tfidf)")
         self.model = model
         self.client = openai.OpenAI(api_key=key, base_url=base_url, max_retries=max_retries)
-        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self.cache_dir = location(cache_dir) if cache_dir else None
         self.cache = JsonCache(self.cache_dir) if self.cache_dir else None
         self.batch_size = batch_size
         self.dim = 0

@@ -23,10 +23,12 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from vlmvac.storage import RemotePath, StoragePath, location, register, sql_path
+
 from .schema import TABLES
 
 CATALOG_NAME = "catalog.duckdb"
-PART = "part-0.parquet"  # the one file of a (table, run, day) partition; any other file is ignored
+PART = "part-0.parquet"  # the one file of a (table, robot, run, day) partition; others are ignored
 DEFAULT_LIMIT = 10_000
 DEFAULT_TIMEOUT_S = 300.0
 DEFAULT_MEMORY_LIMIT = "2GB"
@@ -48,7 +50,9 @@ _ST = duckdb.StatementType
 _QUOTED_RE = re.compile(r"'(?:[^']|'')*'|\"(?:[^\"]|\"\")*\"|--[^\n]*|/\*.*?\*/", re.DOTALL)
 # a partition file named in a DuckDB error message (absolute, or relative to the storage root)
 _FILE_IN_MESSAGE = re.compile(
-    r"""['"]((?:[^'"]*/)?pool/[^'"/]+/run_id=[^'"/]+/day=\d+/""" + re.escape(PART) + r""")['"]"""
+    r"""['"]((?:[^'"]*/)?pool/[^'"/]+/robot_id=[^'"/]+/run_id=[^'"/]+/day=\d+/"""
+    + re.escape(PART)
+    + r""")['"]"""
 )
 # DuckDB errors that a damaged file (not a user's SQL) can raise while scanning
 _SCAN_ERRORS = (
@@ -72,18 +76,22 @@ class QueryStopped(RuntimeError):
 
 
 class DamagedPartitionError(RuntimeError):
-    """A pool partition file that cannot be read: the error names the file, table, run and day."""
+    """A pool partition file that cannot be read: the error names the file, table, robot, run
+    and day."""
 
-    def __init__(self, path: str | os.PathLike, reason: str) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | os.PathLike | RemotePath, reason: str) -> None:
+        self.path = location(path)
         self.reason = reason
         parts = self.path.parts
-        self.table = parts[-4] if len(parts) >= 4 else "?"
-        self.run_id = parts[-3].removeprefix("run_id=") if len(parts) >= 4 else "?"
-        self.day = parts[-2].removeprefix("day=") if len(parts) >= 4 else "?"
+        whole = len(parts) >= 5
+        self.table = parts[-5] if whole else "?"
+        self.robot_id = parts[-4].removeprefix("robot_id=") if whole else "?"
+        self.run_id = parts[-3].removeprefix("run_id=") if whole else "?"
+        self.day = parts[-2].removeprefix("day=") if whole else "?"
         super().__init__(
             f"damaged pool file {self.path} (table {self.table}, run {self.run_id}, "
-            f"day {self.day}): {reason}; move it out of the pool and re-run that day"
+            f"day {self.day}, robot {self.robot_id}): {reason}; move it out of the pool and "
+            "re-run that day"
         )
 
 
@@ -131,9 +139,16 @@ def duck_type(typ: pa.DataType) -> str:
     return names[typ]
 
 
-def check_storage(root: str | os.PathLike) -> Path:
-    """`root` if it is an existing folder; StorageError saying what it is otherwise."""
-    root = Path(root)
+def check_storage(root: str | os.PathLike | RemotePath) -> StoragePath:
+    """`root` if it is an existing folder (or a non-empty S3 prefix); StorageError otherwise."""
+    root = location(root)
+    if isinstance(root, RemotePath):
+        if not root.is_dir():
+            raise StorageError(
+                f"storage {root} holds nothing (or its bucket is missing or unreachable): check "
+                "--storage and AWS_ENDPOINT_URL (or run `vlmvac backfill` first)"
+            )
+        return root
     if not root.exists():
         raise StorageError(
             f"storage {root} does not exist: check --storage "
@@ -144,28 +159,42 @@ def check_storage(root: str | os.PathLike) -> Path:
     return root
 
 
-def partition_glob(name: str, run_id: str = "*", day: int | str = "*") -> str:
-    """The glob of table `name`'s partition files relative to the storage root (one run/day)."""
-    return f"pool/{name}/run_id={run_id}/day={day}/{PART}"
+def partition_glob(name: str, run_id: str = "*", day: int | str = "*", robot_id: str = "*") -> str:
+    """The glob of table `name`'s partition files relative to the storage root (one robot, run
+    or day when given)."""
+    return f"pool/{name}/robot_id={robot_id}/run_id={run_id}/day={day}/{PART}"
 
 
-def table_glob(root: str | os.PathLike, name: str, run_id: str = "*", day: int | str = "*") -> Path:
-    """The absolute glob of table `name`'s partition files (of one run or day when given)."""
-    return Path(root).resolve() / partition_glob(name, run_id, day)
+def table_glob(
+    root: str | os.PathLike | RemotePath,
+    name: str,
+    run_id: str = "*",
+    day: int | str = "*",
+    robot_id: str = "*",
+) -> StoragePath:
+    """The absolute glob (or URL glob) of table `name`'s partition files."""
+    return location(root).resolve() / partition_glob(name, run_id, day, robot_id)
 
 
-def has_files(root: str | os.PathLike, name: str, run_id: str = "*", day: int | str = "*") -> bool:
-    """Whether table `name` has at least one partition file (of one run or day when given)."""
-    return next(Path(root).glob(partition_glob(name, run_id, day)), None) is not None
+def has_files(
+    root: str | os.PathLike | RemotePath,
+    name: str,
+    run_id: str = "*",
+    day: int | str = "*",
+    robot_id: str = "*",
+) -> bool:
+    """Whether table `name` has at least one partition file (of one robot, run or day)."""
+    found = location(root).glob(partition_glob(name, run_id, day, robot_id))
+    return next(iter(found), None) is not None
 
 
-def table_select(root: str | os.PathLike, name: str, relative: bool = False) -> str:
+def table_select(root: str | os.PathLike | RemotePath, name: str, relative: bool = False) -> str:
     """A SELECT over table `name`'s files, or a typed empty SELECT when it has none yet.
 
     `relative` names the files relative to the storage root (resolved via `file_search_path`).
     """
     if has_files(root, name):
-        glob = partition_glob(name) if relative else str(table_glob(root, name))
+        glob = partition_glob(name) if relative else sql_path(table_glob(root, name))
         return (
             f"SELECT * FROM read_parquet({sql_literal(glob)}, "
             "hive_partitioning=false, union_by_name=true)"
@@ -195,40 +224,45 @@ def tables_in(query: str) -> list[str]:
 
 
 def damage_of(
-    root: str | os.PathLike, exc: BaseException, tables: Sequence[str] = ()
+    root: str | os.PathLike | RemotePath, exc: BaseException, tables: Sequence[str] = ()
 ) -> DamagedPartitionError | None:
     """The damaged partition file behind DuckDB error `exc`, or None when it is not about one.
 
     A file named in the message is checked; otherwise, for errors a scan can raise, the files of
     `tables` are read until one fails (this is the error path only).
     """
-    root = Path(root)
+    root = location(root)
     message = str(exc)
     reason = message.splitlines()[0] if message else type(exc).__name__
     m = _FILE_IN_MESSAGE.search(message)
     if m:
-        path = Path(m.group(1))
+        path = location(m.group(1))
+        if isinstance(root, RemotePath) and not isinstance(path, RemotePath):
+            path = RemotePath(f"{root.protocol}://{path}")  # fsspec names objects without s3://
         path = path if path.is_absolute() else root / path
-        if Path(root).resolve() / "pool" not in path.resolve().parents:
+        if root.resolve() / "pool" not in path.resolve().parents:
             return None
         problem = _unreadable(path)
         return DamagedPartitionError(path, reason) if problem else None
     if not (isinstance(exc, _SCAN_ERRORS) or type(exc) is duckdb.Error):
         return None
     for name in tables:
-        for path in sorted(root.glob(partition_glob(name))):
+        for path in sorted(root.glob(partition_glob(name)), key=str):
             problem = _unreadable(path)
             if problem:
                 return DamagedPartitionError(path, problem)
     return None
 
 
-def _unreadable(path: Path) -> str:
+def _unreadable(path: StoragePath) -> str:
     """Why the Parquet file at `path` cannot be read ("" when it reads, or is gone)."""
-    if not path.is_file():
-        return ""
     try:
-        pq.ParquetFile(path).read()
+        if not path.is_file():
+            return ""
+        data = io.BytesIO(path.read_bytes()) if isinstance(path, RemotePath) else path
+        pq.ParquetFile(data).read()
+    except FileNotFoundError:
+        return ""
     except (OSError, pa.ArrowException) as e:
         return str(e).splitlines()[0] if str(e) else type(e).__name__
     return ""
@@ -236,7 +270,7 @@ def _unreadable(path: Path) -> str:
 
 def create_views(
     con: duckdb.DuckDBPyConnection,
-    root: str | os.PathLike,
+    root: str | os.PathLike | RemotePath,
     temp: bool,
     only_in: str = "",
     relative: bool = False,
@@ -248,6 +282,7 @@ def create_views(
     queries that do not touch it still run.
     """
     kind = "TEMP VIEW" if temp else "VIEW"
+    root = location(root)
     damaged = {}
     for name in tables_in(only_in) if only_in else TABLES:
         try:
@@ -263,14 +298,19 @@ def create_views(
     return damaged
 
 
-def refresh_catalog(root: str | os.PathLike) -> Path:
+def refresh_catalog(root: str | os.PathLike | RemotePath) -> Path | None:
     """Write `root/catalog.duckdb` with a view per table (atomically replacing the old file).
 
     Views over globs see new days without a refresh; refresh after a table's first write. The
     views name their files relative to the storage root, so a copied storage folder reads its own
-    files: open it from that folder, or `SET file_search_path` to it.
+    files: open it from that folder, or `SET file_search_path` to it. For object storage
+    (s3://...) nothing is written and None is returned: a DuckDB file cannot be opened in a
+    bucket, and its views would need the fsspec filesystem registered anyway; use `vlmvac sql`
+    or `Pool.sql` there.
     """
-    root = Path(root)
+    root = location(root)
+    if isinstance(root, RemotePath):
+        return None
     root.mkdir(parents=True, exist_ok=True)
     final = root / CATALOG_NAME
     tmp = root / f".{CATALOG_NAME}.{uuid.uuid4().hex}.tmp"
@@ -412,7 +452,7 @@ class _Stopper:
 
 
 def query_readonly(
-    root: str | os.PathLike,
+    root: str | os.PathLike | RemotePath,
     sql: str,
     limit: int | None = DEFAULT_LIMIT,
     timeout_s: float | None = DEFAULT_TIMEOUT_S,
@@ -421,7 +461,8 @@ def query_readonly(
     """Run ONE read-only statement against the pool tables: at most `limit` rows (None: all).
 
     Uses a throwaway in-memory DuckDB with fresh views (so the catalog file is never locked),
-    file access limited to the pool directory, `memory_limit`, and the configuration locked. Ctrl-C
+    file access limited to the pool directory (or, on S3, the pool's prefix, read through the
+    registered fsspec filesystem: no DuckDB extension), `memory_limit`, and the configuration locked. Ctrl-C
     or `timeout_s` stop it with QueryStopped; a damaged partition file it reads raises
     DamagedPartitionError naming the file.
     """
@@ -429,13 +470,15 @@ def query_readonly(
     if limit is not None and limit < 1:
         raise ValueError(f"limit must be >= 1 (or None for no cap), got {limit}")
     root = check_storage(root)
-    pool_dir = root.resolve() / "pool"
+    sep = "/" if isinstance(root, RemotePath) else os.sep
+    pool_dir = sql_path(root / "pool") + sep
     con = duckdb.connect(":memory:")
+    register(con, root)
     damaged: dict[str, DamagedPartitionError] = {}
     try:
         with _Stopper(con, timeout_s) as stopper:
             try:
-                con.execute(f"SET allowed_directories=[{sql_literal(str(pool_dir) + os.sep)}]")
+                con.execute(f"SET allowed_directories=[{sql_literal(pool_dir)}]")
                 con.execute(f"SET memory_limit={sql_literal(memory_limit)}")
                 con.execute("SET enable_external_access=false")
                 damaged = create_views(con, root, temp=True)

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from vlmvac.cache import atomic_write_bytes
+from vlmvac.storage import RemotePath, StoragePath, location
 
 MAX_IMAGE_PIXELS = 40_000_000  # 40 MP: an 8K frame is 33 MP; decoded RGB is 3 bytes a pixel
 MAX_IMAGE_BYTES = 256 * 2**20
@@ -146,13 +147,16 @@ def decode_image_file(path: str | os.PathLike, max_pixels: int = MAX_IMAGE_PIXEL
 
 
 class ImageStore:
-    """PNG files under `root/images/ab/abcdef....png`, named by `image_sha`: stored once each."""
+    """PNG files under `root/images/ab/abcdef....png`, named by `image_sha`: stored once each.
 
-    def __init__(self, root: str | os.PathLike) -> None:
-        self.root = Path(root)
+    `root` is a folder or an fsspec URL; robots sharing a root share one copy of an image.
+    """
+
+    def __init__(self, root: str | os.PathLike | RemotePath) -> None:
+        self.root = location(root)
         self.dir = self.root / "images"
 
-    def path(self, sha: str) -> Path:
+    def path(self, sha: str) -> StoragePath:
         """Where the image with this sha lives (whether or not it exists)."""
         if len(sha) < 3 or not all(c in "0123456789abcdef" for c in sha):
             raise ValueError(f"not an image sha: {sha!r}")
@@ -177,11 +181,18 @@ class ImageStore:
     def get(self, sha: str) -> np.ndarray:
         """The stored image as RGB uint8 (H, W, 3); KeyError when it is not stored."""
         path = self.path(sha)
+        missing = MissingImageError(
+            f"image {sha[:12]}... is not in {self.dir} (deleted?): the pool's rows name "
+            "images that are gone; restore the folder, or re-run the days that stored them"
+        )
+        if isinstance(path, RemotePath):
+            try:
+                data = path.read_bytes()
+            except FileNotFoundError:
+                raise missing from None
+            return decode_image_bytes(data, str(path))
         if not path.is_file():
-            raise MissingImageError(
-                f"image {sha[:12]}... is not in {self.dir} (deleted?): the pool's rows name "
-                "images that are gone; restore the folder, or re-run the days that stored them"
-            )
+            raise missing
         return decode_image_file(path)
 
 

@@ -11,12 +11,13 @@ from typing import Any
 
 import numpy as np
 
+from vlmvac.config import DEFAULT_ROBOT
 from vlmvac.types import Detections, Frame, Label
 
 
-def run_keys(run_id: str, method: str, seed: int, day: int) -> dict:
+def run_keys(run_id: str, method: str, seed: int, day: int, robot_id: str = DEFAULT_ROBOT) -> dict:
     """The key columns every table starts with."""
-    return {"run_id": run_id, "method": method, "seed": seed, "day": day}
+    return {"robot_id": robot_id, "run_id": run_id, "method": method, "seed": seed, "day": day}
 
 
 def frame_row(

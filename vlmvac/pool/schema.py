@@ -16,6 +16,7 @@ def _f(name: str, typ: pa.DataType, nullable: bool = True) -> pa.Field:
 _STR, _I64, _F64, _BOOL = pa.string(), pa.int64(), pa.float64(), pa.bool_()
 _TS = pa.timestamp("us", tz="UTC")
 _KEY = [
+    _f("robot_id", _STR, False),  # the robot whose run it is (robot-0 for a single robot)
     _f("run_id", _STR, False),
     _f("method", _STR, False),
     _f("seed", _I64, False),

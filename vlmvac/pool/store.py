@@ -1,7 +1,8 @@
-"""The experience pool: one Parquet file per (table, run, day), queried with DuckDB."""
+"""The experience pool: one Parquet file per (table, robot, run, day), queried with DuckDB."""
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import threading
@@ -12,6 +13,9 @@ import duckdb
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+
+from vlmvac.config import DEFAULT_ROBOT
+from vlmvac.storage import RemotePath, StoragePath, location, register
 
 from . import catalog
 from .images import ImageStore
@@ -70,10 +74,24 @@ def _scope(where: str, params: list | None) -> tuple[str, int | str]:
     return run, day
 
 
-def _with_keys(name: str, run_id: str, day: int, rows: list[dict] | pa.Table) -> pa.Table:
-    """Rows with run_id/day filled in where absent; ValueError where they disagree."""
+def _row_robot(rows: list[dict] | pa.Table) -> str | None:
+    """The one robot_id the rows carry (None when they carry none, or several)."""
     if isinstance(rows, pa.Table):
-        for col, val in (("run_id", run_id), ("day", day)):
+        if "robot_id" not in rows.column_names:
+            return None
+        found = set(rows.column("robot_id").to_pylist())
+    else:
+        found = {r["robot_id"] for r in rows if "robot_id" in r}
+    return found.pop() if len(found) == 1 else None
+
+
+def _with_keys(
+    name: str, robot_id: str, run_id: str, day: int, rows: list[dict] | pa.Table
+) -> pa.Table:
+    """Rows with robot_id/run_id/day filled in where absent; ValueError where they disagree."""
+    keys = (("robot_id", robot_id), ("run_id", run_id), ("day", day))
+    if isinstance(rows, pa.Table):
+        for col, val in keys:
             if col not in rows.column_names:
                 rows = rows.append_column(col, pa.array([val] * rows.num_rows))
             elif rows.num_rows and not pc.all(pc.equal(rows.column(col), val)).as_py():
@@ -81,50 +99,86 @@ def _with_keys(name: str, run_id: str, day: int, rows: list[dict] | pa.Table) ->
         return to_table(name, rows)
     filled = []
     for i, row in enumerate(rows):
-        for col, val in (("run_id", run_id), ("day", day)):
+        for col, val in keys:
             if col in row and row[col] != val:
                 raise ValueError(f"{name}: row {i} has {col}={row[col]!r}, expected {val!r}")
-        filled.append({**row, "run_id": run_id, "day": day})
+        filled.append({**row, "robot_id": robot_id, "run_id": run_id, "day": day})
     return to_table(name, filled)
 
 
 class Pool:
-    """Parquet tables under `root/pool/<table>/run_id=<run>/day=<d>/part-0.parquet`.
+    """Parquet tables under `root/pool/<table>/robot_id=<r>/run_id=<run>/day=<d>/part-0.parquet`.
 
-    Each write replaces a whole (run, day) partition atomically; reads go through DuckDB with
-    hive partitioning off (run_id and day are real columns). Safe to use from several threads.
+    `root` is a folder, `file://PATH` or an fsspec URL (`s3://bucket/prefix`). Each write
+    replaces a whole (robot, run, day) partition atomically (one PUT on object storage); reads
+    go through DuckDB with hive partitioning off (robot_id, run_id and day are real columns).
+    With `robot_id`, writes go to that robot's partitions and `read`, `runs` and `days` see only
+    them; without it, reads span every robot and writes go to the robot the rows name (else
+    robot-0). `sql` always spans every robot. Safe to use from several threads.
     """
 
-    def __init__(self, root: str | os.PathLike) -> None:
-        self.root = Path(root)
+    def __init__(self, root: str | os.PathLike | RemotePath, robot_id: str | None = None) -> None:
+        self.root: StoragePath = location(root)
         self.dir = self.root / "pool"
+        self.robot_id = check_run_id(robot_id) if robot_id is not None else None
         self._db = duckdb.connect(":memory:")
+        register(self._db, self.root)
         self._lock = threading.Lock()
+
+    def __repr__(self) -> str:
+        scope = f", robot_id={self.robot_id!r}" if self.robot_id else ""
+        return f"Pool({str(self.root)!r}{scope})"
+
+    @property
+    def remote(self) -> bool:
+        """Whether the pool lives in object storage."""
+        return isinstance(self.root, RemotePath)
 
     @property
     def images(self) -> ImageStore:
         """The content-addressed image store at the same root."""
         return ImageStore(self.root)
 
-    def partition_path(self, table: str, run_id: str, day: int) -> Path:
-        """The file that holds table `table` for (run_id, day)."""
+    def partition_path(
+        self, table: str, run_id: str, day: int, robot_id: str | None = None
+    ) -> StoragePath:
+        """The file that holds table `table` for (robot, run_id, day); the robot defaults to the
+        pool's scope, else robot-0."""
         schema_for(table)
-        return self.dir / table / f"run_id={check_run_id(run_id)}" / f"day={_check_day(day)}" / PART
+        robot = check_run_id(robot_id or self.robot_id or DEFAULT_ROBOT)
+        run = check_run_id(run_id)
+        return (
+            self.dir
+            / table
+            / f"robot_id={robot}"
+            / f"run_id={run}"
+            / f"day={_check_day(day)}"
+            / PART
+        )
 
-    def write_day(self, table: str, run_id: str, day: int, rows: list[dict] | pa.Table) -> Path:
-        """Validate rows and atomically replace the (run_id, day) partition of `table` with them.
+    def write_day(
+        self, table: str, run_id: str, day: int, rows: list[dict] | pa.Table
+    ) -> StoragePath:
+        """Validate rows and atomically replace the (robot, run_id, day) partition of `table`.
 
-        run_id and day are filled into rows that lack them. Zero rows still write a file.
+        robot_id, run_id and day are filled into rows that lack them. Zero rows still write a
+        file. On object storage the partition is one PUT of the whole file.
         """
-        path = self.partition_path(table, run_id, day)
-        data = _with_keys(table, run_id, day, rows)
+        robot = self.robot_id or _row_robot(rows) or DEFAULT_ROBOT
+        path = self.partition_path(table, run_id, day, robot)
+        data = _with_keys(table, robot, run_id, day, rows)
+        # dictionary-encoding float lists (embeddings) is slow and makes files bigger
+        strings = [c.name for c in data.schema if pa.types.is_string(c.type)]
+        if isinstance(path, RemotePath):
+            buf = io.BytesIO()
+            pq.write_table(data, buf, use_dictionary=strings)
+            path.write_bytes(buf.getvalue())
+            return path
         path.parent.mkdir(parents=True, exist_ok=True)
         # the temp name does not end in .parquet, so readers' globs never see a partial file
         tmp = path.parent / f".{PART}.{uuid.uuid4().hex}.tmp"
         try:
             with open(tmp, "wb") as f:
-                # dictionary-encoding float lists (embeddings) is slow and makes files bigger
-                strings = [c.name for c in data.schema if pa.types.is_string(c.type)]
                 pq.write_table(data, f, use_dictionary=strings)
                 f.flush()
                 os.fsync(f.fileno())
@@ -135,9 +189,9 @@ class Pool:
         _fsync_dir(path.parent)
         return path
 
-    def delete_day(self, table: str, run_id: str, day: int) -> bool:
-        """Remove the (run_id, day) partition of `table`; True if there was one."""
-        path = self.partition_path(table, run_id, day)
+    def delete_day(self, table: str, run_id: str, day: int, robot_id: str | None = None) -> bool:
+        """Remove the (robot, run_id, day) partition of `table`; True if there was one."""
+        path = self.partition_path(table, run_id, day, robot_id)
         try:
             path.unlink()
         except FileNotFoundError:
@@ -184,15 +238,16 @@ class Pool:
         schema = schema_for(table)
         where = where.strip()
         run, day = _scope(where, params)
-        if not catalog.has_files(self.root, table, run, day):
+        robot = self.robot_id or "*"
+        if not catalog.has_files(self.root, table, run, day, robot):
             return schema.empty_table()
-        glob = catalog.sql_literal(str(catalog.table_glob(self.root, table, run, day)))
+        glob = catalog.sql_literal(str(catalog.table_glob(self.root, table, run, day, robot)))
         own_order = _ORDER_OR_LIMIT.search(catalog.strip_quoted(where))
         query = (
             f"SELECT * EXCLUDE (file_row_number) FROM read_parquet({glob}, "
             "hive_partitioning=false, union_by_name=true, file_row_number=true)"
             + (f" WHERE {where}" if where else "")
-            + ("" if own_order else " ORDER BY run_id, day, file_row_number")
+            + ("" if own_order else " ORDER BY robot_id, run_id, day, file_row_number")
         )
         out = self._run(query, params, views=False, tables=[table])
         return to_table(table, out) if out is not None else schema.empty_table()
@@ -203,26 +258,36 @@ class Pool:
         return out if out is not None else pa.table({})
 
     def runs(self) -> list[str]:
-        """Run ids with at least one partition file in any table."""
+        """Run ids with at least one partition file in any table (of the pool's robot if scoped)."""
+        robot = self.robot_id or "*"
         found = {
             p.parent.parent.name.removeprefix("run_id=")
-            for p in self.dir.glob(f"*/run_id=*/day=*/{PART}")
+            for p in self.dir.glob(f"*/robot_id={robot}/run_id=*/day=*/{PART}")
         }
         return sorted(found)
 
     def days(self, run_id: str, table: str = "daily_metrics") -> list[int]:
         """Days of `run_id` that have rows in `table` (by default: days with daily metrics)."""
         schema_for(table)
-        base = self.dir / table / f"run_id={check_run_id(run_id)}"
+        base = self.dir / table
         out = []
-        for p in base.glob(f"day=*/{PART}"):
+        robot = self.robot_id or "*"
+        for p in base.glob(f"robot_id={robot}/run_id={check_run_id(run_id)}/day=*/{PART}"):
             try:
-                if pq.read_metadata(p).num_rows > 0:
+                if _num_rows(p) > 0:
                     out.append(int(p.parent.name.removeprefix("day=")))
             except (OSError, ValueError, pa.ArrowException):
                 continue  # a partition being replaced or a stray directory
         return sorted(out)
 
-    def refresh_catalog(self) -> Path:
-        """Rewrite `root/catalog.duckdb` (see `catalog.refresh_catalog`)."""
+    def refresh_catalog(self) -> Path | None:
+        """Rewrite `root/catalog.duckdb` (see `catalog.refresh_catalog`; None on S3)."""
         return catalog.refresh_catalog(self.root)
+
+
+def _num_rows(path: StoragePath) -> int:
+    """The row count in a Parquet file's footer."""
+    if isinstance(path, RemotePath):
+        with path.fs.open(path.path, "rb") as f:
+            return pq.read_metadata(f).num_rows
+    return pq.read_metadata(path).num_rows

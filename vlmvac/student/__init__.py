@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from vlmvac.config import RunConfig
+from vlmvac.storage import StoragePath, local_copy, location, scratch_file, upload_file
 from vlmvac.student.base import Student
 from vlmvac.student.builtin import BuiltinStudent
 from vlmvac.student.train import TrainStats
@@ -45,9 +44,9 @@ def base_spec(cfg: RunConfig) -> PretrainSpec:
     )
 
 
-def base_dir(cfg: RunConfig) -> Path:
-    """Where pretrained bases are cached."""
-    return Path(cfg.base_dir) if cfg.base_dir else cfg.storage / "base"
+def base_dir(cfg: RunConfig) -> StoragePath:
+    """Where pretrained bases are cached (a folder, or a prefix in object storage)."""
+    return location(cfg.base_dir) if cfg.base_dir else cfg.storage / "base"
 
 
 def ensure_base(
@@ -66,9 +65,9 @@ def make_student(cfg: RunConfig, cls: type[Student] | None = None) -> Student:
     return (cls or _class(cfg)).from_config(cfg)
 
 
-def checkpoint_path(cfg: RunConfig, day: int) -> Path:
-    """Where the student trained on the night after `day` is stored."""
-    return cfg.storage / "checkpoints" / cfg.run_id / f"day-{day}.pt"
+def checkpoint_path(cfg: RunConfig, day: int) -> StoragePath:
+    """Where the student trained on the night after `day` is stored (per robot and run)."""
+    return cfg.storage / "checkpoints" / cfg.robot_id / cfg.run_id / f"day-{day}.pt"
 
 
 def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> Student:
@@ -81,7 +80,8 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
             f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
         )
     try:
-        return (cls or _class(cfg)).load(path, image_size=cfg.image_size, device=cfg.device)
+        with local_copy(path) as local:
+            return (cls or _class(cfg)).load(local, image_size=cfg.image_size, device=cfg.device)
     except Exception as e:  # torch's errors never name the file
         raise CheckpointError(
             f"the student checkpoint of run {cfg.run_id} day {day} at {path} does not load "
@@ -93,9 +93,12 @@ class CheckpointError(RuntimeError):
     """A student checkpoint that exists but does not load (truncated, damaged)."""
 
 
-def save_student(student: Student, path: Path) -> None:
-    """Save atomically: a crash never leaves a half-written checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}-{threading.get_ident()}.partial.pt")
-    student.save(tmp)
-    os.replace(tmp, path)
+def save_student(student: Student, path: StoragePath) -> None:
+    """Save atomically: a crash never leaves a half-written checkpoint (one upload on S3)."""
+    tmp = scratch_file(path, ".partial.pt")
+    try:
+        student.save(tmp)
+        upload_file(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

@@ -11,10 +11,14 @@ and its one-off cost is reported in `<key>.json` beside the weights, never in an
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
+import os
+import tempfile
 import threading
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vlmvac.storage import RemotePath, StoragePath, location
 from vlmvac.student.model import STRIDE
 
 # Bump when the pretraining recipe changes: it is part of the cache key. 2: the category head's
@@ -54,9 +59,9 @@ def base_key(spec: PretrainSpec) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def base_path(cache_dir: str | Path, spec: PretrainSpec) -> Path:
+def base_path(cache_dir: str | Path | RemotePath, spec: PretrainSpec) -> StoragePath:
     """Where the base for `spec` lives (or will live) under cache_dir."""
-    return Path(cache_dir) / f"base-{base_key(spec)}.pt"
+    return location(cache_dir) / f"base-{base_key(spec)}.pt"
 
 
 class _CategoryHead:
@@ -168,10 +173,43 @@ def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = N
     }
 
 
-def ensure_base(
-    cache_dir: str | Path, spec: PretrainSpec, progress: bool = False, log=print
+def _ensure_remote_base(
+    cache_dir: RemotePath, spec: PretrainSpec, progress: bool, log: Callable
 ) -> Path:
-    """The cached base for `spec`, pretrained first if missing (one builder at a time)."""
+    """A local copy (in the system temp dir) of the base stored under the remote `cache_dir`;
+    built locally and uploaded (with its cost file) when the bucket has none yet."""
+    remote = base_path(cache_dir, spec)
+    tag = hashlib.sha256(str(cache_dir).encode()).hexdigest()[:12]
+    local_dir = Path(tempfile.gettempdir()) / f"vlmvac-base-{tag}"
+    local = base_path(local_dir, spec)
+    if local.exists():
+        return local
+    local_dir.mkdir(parents=True, exist_ok=True)
+    if remote.is_file():
+        tmp = local.with_name(f"{local.stem}.{os.getpid()}-{threading.get_ident()}.partial")
+        remote.fs.get_file(remote.path, str(tmp))
+        with contextlib.suppress(FileNotFoundError):
+            local.with_suffix(".json").write_bytes(remote.with_suffix(".json").read_bytes())
+        tmp.replace(local)
+        return local
+    ensure_base(local_dir, spec, progress=progress, log=log)
+    remote.fs.put_file(str(local), remote.path)
+    info = local.with_suffix(".json")
+    if info.exists():
+        remote.with_suffix(".json").write_bytes(info.read_bytes())
+    return local
+
+
+def ensure_base(
+    cache_dir: str | Path | RemotePath, spec: PretrainSpec, progress: bool = False, log=print
+) -> Path:
+    """The cached base for `spec`, pretrained first if missing (one builder at a time).
+
+    A base under an s3:// `cache_dir` is kept there and used through a local copy.
+    """
+    cache_dir = location(cache_dir)
+    if isinstance(cache_dir, RemotePath):
+        return _ensure_remote_base(cache_dir, spec, progress, log)
     path = base_path(cache_dir, spec)
     if path.exists():
         return path
