@@ -27,3 +27,24 @@ def _one_thread():
 
     torch.set_num_threads(1)
     yield
+
+
+@pytest.fixture(scope="session")
+def s3_server():
+    """moto's S3 server on 127.0.0.1 (a real HTTP server, see tests/s3.py): its endpoint URL."""
+    from s3 import make_bucket, moto_server
+
+    with moto_server() as endpoint:
+        make_bucket(endpoint)
+        yield endpoint
+
+
+@pytest.fixture
+def s3_storage(s3_server, monkeypatch):
+    """A fresh `s3://vlmvac-test/PREFIX` storage URL, with AWS_* set to the loopback server."""
+    from s3 import BUCKET, environment, fresh_prefix
+
+    monkeypatch.delenv("AWS_PROFILE", raising=False)
+    for k, v in environment(s3_server).items():
+        monkeypatch.setenv(k, v)
+    return f"s3://{BUCKET}/{fresh_prefix()}"

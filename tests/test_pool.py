@@ -18,10 +18,12 @@ import pytest
 from vlmvac.pool import (
     TABLES,
     CorruptImageError,
+    DamagedPartitionError,
     ImageStore,
     Pool,
     ReadOnlyQueryError,
     SchemaError,
+    StorageError,
     decode_image_file,
     format_result,
     list_column_to_numpy,
@@ -115,8 +117,11 @@ def sample_rows(table: str, n: int, day: int = 1, run: str = RUN) -> list[dict]:
     return out
 
 
-@pytest.fixture
-def pool(tmp_path: Path) -> Pool:
+@pytest.fixture(params=["local", "s3"])
+def pool(request: pytest.FixtureRequest, tmp_path: Path) -> Pool:
+    """A pool in a local folder, and the same in a bucket on moto's loopback S3 server."""
+    if request.param == "s3":
+        return Pool(request.getfixturevalue("s3_storage"))
     return Pool(tmp_path / "storage")
 
 
@@ -156,6 +161,8 @@ def test_rewrite_replaces_the_day(pool: Pool) -> None:
 
 
 def test_failed_write_keeps_old_partition(pool: Pool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if pool.remote:
+        pytest.skip("local temp files: see test_s3_writes_are_single_objects")
     pool.write_day("buffer", RUN, 1, sample_rows("buffer", 4, 1))
 
     def boom(src: object, dst: object) -> None:
@@ -393,3 +400,96 @@ def test_format_result() -> None:
     ]
     with pytest.raises(ValueError, match="unknown format"):
         format_result(cols, rows, "xml")
+
+
+def test_robot_scope(pool: Pool) -> None:
+    other = Pool(pool.root, robot_id="robot-1")
+    mine = Pool(pool.root, robot_id="robot-0")
+    mine.write_day("frames", RUN, 1, sample_rows("frames", 2, 1))
+    # the same run id on another robot is another partition, not a rewrite
+    rows = [{**r, "robot_id": "robot-1"} for r in sample_rows("frames", 3, 1)]
+    path = other.write_day("frames", RUN, 1, rows)
+    assert "robot_id=robot-1" in str(path)
+    assert mine.read("frames").num_rows == 2 and other.read("frames").num_rows == 3
+    assert other.read("frames", "run_id = ? AND day = ?", [RUN, 1]).num_rows == 3
+    assert set(Pool(pool.root).read("frames").column("robot_id").to_pylist()) == {
+        "robot-0",
+        "robot-1",
+    }
+    assert other.days(RUN, "frames") == [1] and other.runs() == [RUN]
+    assert Pool(pool.root, robot_id="robot-2").runs() == []
+    by_robot = mine.sql("SELECT robot_id, count(*) AS n FROM frames GROUP BY 1 ORDER BY 1")
+    assert by_robot.to_pylist() == [
+        {"robot_id": "robot-0", "n": 2},
+        {"robot_id": "robot-1", "n": 3},
+    ]
+    with pytest.raises(ValueError, match="robot_id"):
+        other.write_day("frames", RUN, 2, sample_rows("frames", 1, 2))  # rows say robot-0
+    # an unscoped pool writes to the robot the rows name
+    Pool(pool.root).write_day(
+        "buffer", RUN, 1, [{**r, "robot_id": "robot-1"} for r in sample_rows("buffer", 1)]
+    )
+    assert other.read("buffer").num_rows == 1 and mine.read("buffer").num_rows == 0
+    # a rewrite of one robot's day leaves the other robot's rows alone
+    mine.write_day("frames", RUN, 1, sample_rows("frames", 1, 1))
+    assert mine.read("frames").num_rows == 1 and other.read("frames").num_rows == 3
+
+
+def test_s3_writes_are_single_objects(s3_storage: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from s3 import BUCKET, list_keys
+
+    from vlmvac.storage import RemotePath
+
+    pool = Pool(s3_storage)
+    pool.write_day("buffer", RUN, 1, sample_rows("buffer", 4, 1))
+    pool.write_day("buffer", RUN, 1, sample_rows("buffer", 2, 1))  # replaced, not appended
+    assert pool.read("buffer").num_rows == 2
+    prefix = s3_storage.removeprefix(f"s3://{BUCKET}/")
+    keys = list_keys(os.environ["AWS_ENDPOINT_URL"], prefix)
+    assert keys == [f"{prefix}/pool/buffer/robot_id=robot-0/run_id={RUN}/day=1/part-0.parquet"]
+
+    def boom(self: RemotePath, data: bytes) -> None:
+        raise OSError("connection reset")
+
+    with monkeypatch.context() as m:  # undo() would also drop the fixture's AWS_* variables
+        m.setattr(RemotePath, "write_bytes", boom)
+        with pytest.raises(OSError, match="connection reset"):
+            pool.write_day("buffer", RUN, 1, sample_rows("buffer", 5, 1))
+    assert pool.read("buffer").num_rows == 2  # the old partition is whole
+    assert list_keys(os.environ["AWS_ENDPOINT_URL"], prefix) == keys
+
+
+def test_s3_images_checkpoints_and_guarded_sql(s3_storage: str) -> None:
+    from vlmvac.pool.catalog import check_storage
+    from vlmvac.storage import RemotePath, location
+
+    root = location(s3_storage)
+    assert isinstance(root, RemotePath) and str(root) == s3_storage
+    store = ImageStore(s3_storage)
+    img = np.random.default_rng(0).integers(0, 255, (6, 5, 3), dtype=np.uint8)
+    sha = store.put(img)
+    assert store.put(img.copy()) == sha and len(root.glob("images/*/*.png")) == 1
+    np.testing.assert_array_equal(store.get(sha), img)
+    with pytest.raises(KeyError, match="not in"):
+        store.get("ab" * 32)
+    with pytest.raises(StorageError, match="holds nothing"):
+        check_storage(root / "nothing-here")
+    pool = Pool(s3_storage)
+    pool.write_day("experiences", RUN, 1, sample_rows("experiences", 3, 1))
+    assert pool.refresh_catalog() is None and not (root / "catalog.duckdb").exists()
+    cols, rows = query_readonly(s3_storage, "SELECT day, count(*) FROM experiences GROUP BY 1")
+    assert rows == [(1, 3)]
+    assert query_readonly(s3_storage, "SELECT * FROM frames", limit=1).rows == []
+    with pytest.raises(ReadOnlyQueryError):
+        query_readonly(s3_storage, "COPY experiences TO 'x.csv'")
+    # only the pool's prefix is readable, even inside the same bucket
+    with pytest.raises(duckdb.Error, match="disabled by configuration|Permission"):
+        query_readonly(s3_storage, f"SELECT * FROM read_parquet('{root / 'images'}/*/*.png')")
+    # a damaged partition is named by its URL
+    bad = pool.partition_path("experiences", RUN, 1)
+    bad.write_bytes(b"PAR1 not really")
+    with pytest.raises(DamagedPartitionError, match="run_id=replay-s0/day=1") as e:
+        query_readonly(s3_storage, "SELECT count(*) FROM experiences")
+    assert str(e.value.path) == str(bad)
