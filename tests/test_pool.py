@@ -493,3 +493,22 @@ def test_s3_images_checkpoints_and_guarded_sql(s3_storage: str) -> None:
     with pytest.raises(DamagedPartitionError, match="run_id=replay-s0/day=1") as e:
         query_readonly(s3_storage, "SELECT count(*) FROM experiences")
     assert str(e.value.path) == str(bad)
+
+
+def test_a_storage_of_the_layout_before_robots_moves_to_robot_0(tmp_path: Path) -> None:
+    old = tmp_path / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    old.parent.mkdir(parents=True)
+    rows = [{k: v for k, v in r.items() if k != "robot_id"} for r in sample_rows("frames", 3)]
+    legacy = to_table("frames", [{**r, "robot_id": "x"} for r in rows]).drop(["robot_id"])
+    import pyarrow.parquet as pq
+
+    pq.write_table(legacy, old)
+    ckpt = tmp_path / "checkpoints" / RUN / "day-1.pt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"weights")
+    pool = Pool(tmp_path)
+    got = pool.read("frames")
+    assert got.num_rows == 3 and set(got.column("robot_id").to_pylist()) == {"robot-0"}
+    assert not old.exists() and not old.parent.parent.exists()
+    assert (tmp_path / "checkpoints" / "robot-0" / RUN / "day-1.pt").read_bytes() == b"weights"
+    assert not ckpt.parent.exists()

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 import re
-from pathlib import Path
 
 from vlmvac import report
+from vlmvac.storage import StoragePath
 
 DAY_COLUMNS = (
     "run_id",
@@ -138,7 +138,7 @@ def _plots_markdown(rows: list[dict]) -> str:
     return "\n\n".join(out)
 
 
-def day_markdown(storage: Path, row: dict, plots: bool = True) -> str:
+def day_markdown(storage: StoragePath | str, row: dict, plots: bool = True) -> str:
     """A day's page: its F1, query share and cost, Table I so far, and the plots so far."""
     rows = report.load_metrics(storage)
     lo, hi = _window(rows)
@@ -166,7 +166,7 @@ def day_markdown(storage: Path, row: dict, plots: bool = True) -> str:
     return "\n\n".join(parts) + "\n"
 
 
-def final_markdown(storage: Path, title: str) -> str:
+def final_markdown(storage: StoragePath | str, title: str) -> str:
     """A backfill's page: the whole Table I and the per-day table."""
     rows = report.load_metrics(storage)
     if not rows:

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vlmvac.storage import StoragePath
 from vlmvac.types import CLASS_NAMES, Label
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -105,7 +106,7 @@ def export_yolo(
 
 
 def buffer_training_set(
-    storage: Path, run_id: str, day: int
+    storage: StoragePath | str, run_id: str, day: int
 ) -> tuple[list[str], list[np.ndarray], list[Label]]:
     """Frame ids, RGB images and teacher labels of the (run_id, day) replay buffer."""
     from vlmvac.pool import Pool
@@ -116,7 +117,7 @@ def buffer_training_set(
     if not buf:
         days = pool.days(run_id, "buffer")
         raise LookupError(
-            f"no replay buffer for run {run_id!r} day {day} in {Path(storage)}; "
+            f"no replay buffer for run {run_id!r} day {day} in {storage}; "
             + (f"buffer days of that run: {days}" if days else "that run has no buffer at all")
         )
     ids = sorted({r["frame_id"] for r in buf})
@@ -148,7 +149,7 @@ def buffer_training_set(
     return frame_ids, images, labels
 
 
-def export_buffer(storage: Path, run_id: str, day: int, out_dir: Path) -> Path:
+def export_buffer(storage: StoragePath | str, run_id: str, day: int, out_dir: Path) -> Path:
     """Export the (run_id, day) replay buffer with its teacher labels as a YOLO dataset."""
     frame_ids, images, labels = buffer_training_set(storage, run_id, day)
     return export_yolo(images, labels, out_dir, stems=frame_ids)

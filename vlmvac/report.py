@@ -16,7 +16,7 @@ BLOCKS = ((1, 3), (4, 6), (7, 9))
 PAPER_F1 = {"replay": 0.913, "cumulative": 0.930, "naive": 0.239}
 
 
-def load_metrics(storage: Path) -> list[dict]:
+def load_metrics(storage: StoragePath | str) -> list[dict]:
     """Every `daily_metrics` row under the storage root, ordered by method, seed and day."""
     from vlmvac.pool import Pool
 
@@ -24,7 +24,7 @@ def load_metrics(storage: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["method"], r["seed"], r["day"]))
 
 
-def load_holdout(storage: Path) -> list[dict]:
+def load_holdout(storage: StoragePath | str) -> list[dict]:
     """Every `holdout_metrics` row: each night's student scored on every room seen so far."""
     from vlmvac.pool import Pool
 
@@ -305,7 +305,7 @@ def plot(rows: list[dict], out_dir: str | Path | RemotePath) -> list[StoragePath
     return paths
 
 
-def budget_line(storage: Path) -> str:
+def budget_line(storage: StoragePath | str) -> str:
     """Each method's nightly budget and base, from the registered runs: equal budgets or not."""
     import json
 
@@ -327,7 +327,7 @@ def budget_line(storage: Path) -> str:
     return "budget: " + "; ".join(f"{m}: {' | '.join(sorted(v))}" for m, v in sorted(seen.items()))
 
 
-def render(storage: Path, plots: bool = True) -> str:
+def render(storage: StoragePath | str, plots: bool = True) -> str:
     """The full text report (Table I and per-day table); writes plots under storage/report/.
 
     Raises StorageError when `storage` is missing or not a folder.

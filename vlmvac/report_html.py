@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vlmvac import report
-from vlmvac.storage import location
+from vlmvac.storage import StoragePath, location
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -347,7 +347,7 @@ def galleries_html(
 
 
 def build_html(
-    storage: Path,
+    storage: StoragePath | str,
     per_cluster: int = PER_CLUSTER,
     per_run: int = PER_RUN,
     thumb_px: int = THUMB_PX,
@@ -420,7 +420,7 @@ def build_html(
     return "".join(parts)
 
 
-def write_html(storage: Path, out: Path, **kwargs) -> Path:
+def write_html(storage: StoragePath | str, out: Path, **kwargs) -> Path:
     """Write `build_html(storage)` to out (UTF-8) and return out."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ from .catalog import (
 )
 from .images import CorruptImageError, ImageStore, ImageTooLargeError, decode_image_file, image_sha
 from .schema import TABLES, SchemaError, list_column_to_numpy, to_table
-from .store import Pool
+from .store import Pool, migrate_layout
 
 __all__ = [
     "TABLES",
@@ -30,6 +30,7 @@ __all__ = [
     "format_result",
     "image_sha",
     "list_column_to_numpy",
+    "migrate_layout",
     "query_readonly",
     "refresh_catalog",
     "to_table",

@@ -124,6 +124,8 @@ class Pool:
         self._db = duckdb.connect(":memory:")
         register(self._db, self.root)
         self._lock = threading.Lock()
+        if not self.remote:
+            migrate_layout(self.root)
 
     def __repr__(self) -> str:
         scope = f", robot_id={self.robot_id!r}" if self.robot_id else ""
@@ -283,6 +285,52 @@ class Pool:
     def refresh_catalog(self) -> Path | None:
         """Rewrite `root/catalog.duckdb` (see `catalog.refresh_catalog`; None on S3)."""
         return catalog.refresh_catalog(self.root)
+
+
+_MIGRATED: set[Path] = set()
+_MIGRATE_LOCK = threading.Lock()
+
+
+def migrate_layout(root: str | os.PathLike) -> int:
+    """Move a local storage of the layout before robots to robot-0's; the partitions moved.
+
+    `pool/<t>/run_id=<r>/day=<d>/part-0.parquet` is rewritten (with its robot_id column) to
+    `pool/<t>/robot_id=robot-0/run_id=<r>/...` and then removed; `checkpoints/<run>/day-N.pt`
+    moves to `checkpoints/robot-0/<run>/`. Each step is atomic and a rerun finishes an
+    interrupted one. Checked once per root and process (Pool does it on opening a local root).
+    """
+    root = Path(root)
+    key = root.resolve()
+    with _MIGRATE_LOCK:
+        if key in _MIGRATED:
+            return 0
+        _MIGRATED.add(key)
+    moved = 0
+    pool = None
+    for old in sorted(root.glob(f"pool/*/run_id=*/day=*/{PART}")):
+        table = old.parent.parent.parent.name
+        run = old.parent.parent.name.removeprefix("run_id=")
+        try:
+            day = int(old.parent.name.removeprefix("day="))
+            data = pq.read_table(old)
+        except (OSError, ValueError, pa.ArrowException):
+            continue  # damaged: left where it is, for the user to see
+        pool = pool or Pool(root, robot_id=DEFAULT_ROBOT)
+        pool.write_day(table, run, day, data)
+        old.unlink()
+        for d in (old.parent, old.parent.parent):
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        moved += 1
+    robot_dir = root / "checkpoints" / DEFAULT_ROBOT
+    for run_dir in sorted({p.parent for p in root.glob("checkpoints/*/day-*.pt")}):
+        if run_dir.name != DEFAULT_ROBOT:
+            robot_dir.mkdir(parents=True, exist_ok=True)
+            if not (robot_dir / run_dir.name).exists():
+                os.replace(run_dir, robot_dir / run_dir.name)
+    return moved
 
 
 def _num_rows(path: StoragePath) -> int:
