@@ -75,3 +75,17 @@ def test_storage_urls_reach_the_config_and_backends(tmp_path):
     pool = build_backends(local).pool
     assert pool.robot_id == "robot-2" and pool.root == tmp_path
     assert "robot_id=robot-2" in str(pool.partition_path("frames", local.run_id, 1))
+
+
+def test_json_caches_live_in_the_bucket(s3_storage):
+    from vlmvac.cache import JsonCache, json_key
+    from vlmvac.storage import location
+
+    cache = JsonCache(location(s3_storage) / "teacher_cache")
+    key = json_key("image", "v1", "model")
+    assert cache.get(key) is None and len(cache) == 0
+    cache.put(key, {"text": "crumbs, suck, 1, gray carpet"})
+    again = JsonCache(f"{s3_storage}/teacher_cache")  # another robot's process, same bucket
+    assert again.get(key) == {"text": "crumbs, suck, 1, gray carpet"} and len(again) == 1
+    (location(s3_storage) / "teacher_cache" / key[:2] / f"{key}.json").write_bytes(b"{broken")
+    assert again.get(key) is None  # a corrupt entry is a miss, as on disk

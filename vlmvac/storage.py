@@ -182,8 +182,6 @@ def filesystem(protocol: str) -> Any:
     too, but older s3fs/aiobotocore pairs did not); the rest of the AWS configuration (keys,
     region, profile) is read by botocore itself.
     """
-    import fsspec
-
     opts: dict[str, Any] = {"use_listings_cache": False}
     if protocol in ("s3", "s3a"):
         endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
@@ -194,6 +192,8 @@ def filesystem(protocol: str) -> Any:
         fs = _FILESYSTEMS.get(key)
         if fs is None:
             try:
+                import fsspec
+
                 fs = _FILESYSTEMS[key] = fsspec.filesystem(protocol, **opts)
             except ImportError as e:
                 raise ImportError(
