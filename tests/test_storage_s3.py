@@ -89,3 +89,23 @@ def test_json_caches_live_in_the_bucket(s3_storage):
     assert again.get(key) == {"text": "crumbs, suck, 1, gray carpet"} and len(again) == 1
     (location(s3_storage) / "teacher_cache" / key[:2] / f"{key}.json").write_bytes(b"{broken")
     assert again.get(key) is None  # a corrupt entry is a miss, as on disk
+
+
+def test_the_pretrained_base_is_kept_in_the_bucket(s3_storage, monkeypatch, tmp_path):
+    import tempfile
+
+    from tiny import tiny_config
+
+    from vlmvac.storage import location
+    from vlmvac.student import base_dir, ensure_base
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the local copy goes here
+    cfg = tiny_config(s3_storage)
+    local = ensure_base(cfg, log=lambda _: None)
+    remote = base_dir(cfg) / local.name
+    assert remote == location(s3_storage) / "base" / local.name and remote.is_file()
+    assert remote.read_bytes() == local.read_bytes() and remote.with_suffix(".json").is_file()
+    local.unlink()  # another machine: no local copy, the bucket's base is fetched, not rebuilt
+    built = []
+    again = ensure_base(cfg, log=built.append)
+    assert again.read_bytes() == remote.read_bytes() and built == []
