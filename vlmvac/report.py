@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from vlmvac.storage import RemotePath, StoragePath, location
 
 BLOCKS = ((1, 3), (4, 6), (7, 9))
 # The paper's Table I (VLM-Vac, ICRA 2025): F1 over days 4-9 and the GPU energy relative to
@@ -13,7 +16,7 @@ BLOCKS = ((1, 3), (4, 6), (7, 9))
 PAPER_F1 = {"replay": 0.913, "cumulative": 0.930, "naive": 0.239}
 
 
-def load_metrics(storage: Path) -> list[dict]:
+def load_metrics(storage: StoragePath | str) -> list[dict]:
     """Every `daily_metrics` row under the storage root, ordered by method, seed and day."""
     from vlmvac.pool import Pool
 
@@ -21,7 +24,7 @@ def load_metrics(storage: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["method"], r["seed"], r["day"]))
 
 
-def load_holdout(storage: Path) -> list[dict]:
+def load_holdout(storage: StoragePath | str) -> list[dict]:
     """Every `holdout_metrics` row: each night's student scored on every room seen so far."""
     from vlmvac.pool import Pool
 
@@ -280,22 +283,29 @@ def figures(rows: list[dict], keys: tuple[str, ...] | None = None) -> dict:
     return out
 
 
-def plot(rows: list[dict], out_dir: Path) -> list[Path]:
-    """PNG plots of F1, paper-F1, energy and query % per day (see `figures`) under out_dir."""
+def plot(rows: list[dict], out_dir: str | Path | RemotePath) -> list[StoragePath]:
+    """PNG plots of F1, paper-F1, energy and query % per day (see `figures`) under out_dir
+    (a folder, or an s3:// prefix: each plot one object)."""
     figs = figures(rows)  # selects the Agg backend before pyplot is imported here
     import matplotlib.pyplot as plt
 
+    out_dir = location(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for key, fig in figs.items():
         path = out_dir / f"{key}_per_day.png"
-        fig.savefig(path)
+        if isinstance(path, RemotePath):
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png")
+            path.write_bytes(buf.getvalue())
+        else:
+            fig.savefig(path)
         plt.close(fig)
         paths.append(path)
     return paths
 
 
-def budget_line(storage: Path) -> str:
+def budget_line(storage: StoragePath | str) -> str:
     """Each method's nightly budget and base, from the registered runs: equal budgets or not."""
     import json
 
@@ -317,7 +327,7 @@ def budget_line(storage: Path) -> str:
     return "budget: " + "; ".join(f"{m}: {' | '.join(sorted(v))}" for m, v in sorted(seen.items()))
 
 
-def render(storage: Path, plots: bool = True) -> str:
+def render(storage: StoragePath | str, plots: bool = True) -> str:
     """The full text report (Table I and per-day table); writes plots under storage/report/.
 
     Raises StorageError when `storage` is missing or not a folder.
@@ -345,7 +355,7 @@ def render(storage: Path, plots: bool = True) -> str:
         ]
     if plots:
         try:
-            paths = plot(rows, Path(storage) / "report")
+            paths = plot(rows, location(storage) / "report")
             parts += ["", "plots: " + ", ".join(str(p) for p in paths)]
         except OSError as e:  # read-only storage: the tables still print
             parts += ["", f"plots not written ({type(e).__name__}: {e.strerror or e}); --no-plots"]
