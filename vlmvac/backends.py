@@ -31,6 +31,8 @@ from vlmvac.teacher import (
     ReplyCache,
     SimulatedGrounder,
     SimulatedVLM,
+    Throttle,
+    throttled,
 )
 
 if TYPE_CHECKING:
@@ -153,8 +155,14 @@ class Backends:
     image_features: Callable[[Any], ImageFeatures]  # from the day's gating student
 
 
-def build_backends(cfg: RunConfig, api_key: str | None = None, **given: Any) -> Backends:
-    """The run's backends from its config; those in `given` (e.g. a fake teacher) are used as is."""
+def build_backends(
+    cfg: RunConfig, api_key: str | None = None, throttle: Throttle | None = None, **given: Any
+) -> Backends:
+    """The run's backends from its config; those in `given` (e.g. a fake teacher) are used as is.
+
+    `throttle`: a factory of context managers; each request the teacher sends (given or built)
+    is made inside a fresh one, e.g. a slot of a limit shared by many runs (None: no throttle).
+    """
     from vlmvac.pool import Pool
 
     unknown = set(given) - {f.name for f in fields(Backends)}
@@ -170,4 +178,6 @@ def build_backends(cfg: RunConfig, api_key: str | None = None, **given: Any) -> 
         "strategy": lambda: STRATEGIES[cfg.method](cfg),
         "image_features": lambda: functools.partial(IMAGE_FEATURES[cfg.image_features], cfg),
     }
-    return Backends(**{k: given[k] if k in given else build() for k, build in make.items()})
+    built = {k: given[k] if k in given else build() for k, build in make.items()}
+    built["teacher"] = throttled(built["teacher"], throttle)
+    return Backends(**built)

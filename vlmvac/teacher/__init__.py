@@ -26,6 +26,7 @@ from vlmvac.teacher.parse import AnswerParseError, ParsedAnswer, parse_answer
 from vlmvac.teacher.prompt import PROMPT_TEMPLATE, PROMPT_VERSION, render_prompt
 from vlmvac.teacher.query import TeacherResult, query_frames, summarize
 from vlmvac.teacher.simulated import SimulatedGrounder, SimulatedVLM, canonical_item
+from vlmvac.teacher.throttle import Throttle, ThrottledTeacher, throttled
 
 __all__ = [
     "PROMPT_TEMPLATE",
@@ -54,11 +55,14 @@ __all__ = [
     "TeacherServerError",
     "TeacherUnavailable",
     "TeacherUnreachable",
+    "Throttle",
+    "ThrottledTeacher",
     "cache_key",
     "canonical_item",
     "parse_answer",
     "query_frames",
     "render_prompt",
     "summarize",
+    "throttled",
     "to_label",
 ]

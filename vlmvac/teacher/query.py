@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import itertools
 import logging
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -93,6 +94,12 @@ def _finish(
     return res
 
 
+def _submit(pool: ThreadPoolExecutor, teacher: Teacher, frame: Frame) -> Future:
+    """`_ask` in a worker thread that sees the caller's context variables (each its own copy):
+    a teacher or throttle that reads settings or a logger from the context finds them there."""
+    return pool.submit(contextvars.copy_context().run, _ask, teacher, frame)
+
+
 def query_frames(
     frames: list[Frame],
     teacher: Teacher,
@@ -126,8 +133,7 @@ def query_frames(
         with ThreadPoolExecutor(max_workers=min(concurrency, max(n_ask, 1))) as pool:
             todo = iter(range(n_ask))  # submitted as workers free up, so a breaker stops them
             pending: dict[Future, int] = {
-                pool.submit(_ask, teacher, frames[i]): i
-                for i in itertools.islice(todo, concurrency)
+                _submit(pool, teacher, frames[i]): i for i in itertools.islice(todo, concurrency)
             }
             streak, tripped = 0, ""
             while pending:
@@ -147,7 +153,7 @@ def query_frames(
                         bar.update(1)
                     if not tripped:
                         for j in itertools.islice(todo, 1):
-                            pending[pool.submit(_ask, teacher, frames[j])] = j
+                            pending[_submit(pool, teacher, frames[j])] = j
             for j in todo:
                 results[j] = TeacherResult(frames[j].frame_id, "failed", error=tripped)
     finally:
