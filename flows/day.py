@@ -21,6 +21,7 @@ from vlmvac.teacher.base import TeacherUnavailable
 
 from .artifacts import BackfillProgress, publish_day
 from .params import RunConfigModel, config_dict, run_config
+from .throttle import TEACHER_LIMIT, teacher_throttle
 
 # Coarse tasks, one per step of `vlmvac.day.Day`: Prefect costs ~10 ms a task, so never one task
 # per frame. Inputs are frames and arrays, so nothing is cached by input hash (NO_CACHE).
@@ -43,7 +44,8 @@ def _transient(task, task_run, state) -> bool:
 # A real teacher is a remote API: per-frame failures are recorded inside the task (the client
 # already retried each request); the task retries only when the whole step failed transiently.
 # The `teacher` tag lets a Prefect concurrency limit cap the tasks that call it
-# (`prefect concurrency-limit create teacher 2`).
+# (`prefect concurrency-limit create teacher 2`); `teacher_fleet_limit` caps the requests
+# themselves across the fleet (flows/throttle.py).
 TEACHER_TAG = "teacher"
 query_teacher = task(
     Day.query_teacher,
@@ -100,7 +102,15 @@ def operating_day(config: RunConfigModel, day: int, restart: bool = False) -> di
     restart: this is day 1 of redoing every day, so changed settings replace the stored ones.
     """
     cfg = run_config(config)
-    backends = build_backends(cfg, api_key=_api_key(cfg))
+    throttle = teacher_throttle(cfg)
+    if throttle is not None:
+        get_run_logger().info(
+            "%s day %d: each teacher request holds a slot of the global concurrency limit %s",
+            cfg.run_id,
+            day,
+            TEACHER_LIMIT,
+        )
+    backends = build_backends(cfg, api_key=_api_key(cfg), throttle=throttle)
     d = Day.start(cfg, day, backends, progress=PROGRESS[0], restart=restart)
     ing = ingest(d)
     gated = gate(d, ing)

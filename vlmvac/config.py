@@ -102,6 +102,15 @@ class RunConfig:
         0.03, "simulated teacher: fraction of wrong answers", ge=0.0, le=0.8
     )
     teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1, results=False)
+    teacher_fleet_limit: int = _opt(
+        0,
+        "under Prefect, teacher requests in flight at once across every run of the fleet: each "
+        "request holds a slot of the global concurrency limit vlmvac-teacher (created with this "
+        "many slots when missing; `vlmvac deploy` sets it; `prefect gcl update` changes it) "
+        "(default: 0, no fleet limit)",
+        ge=0,
+        results=False,
+    )
     query_timeout_s: float | None = _opt(
         None,
         "under Prefect, the query-teacher step fails after this many seconds (default: no limit)",
