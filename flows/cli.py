@@ -1,10 +1,11 @@
-"""The `vlmvac` command line: demo, backfill, day, report, sql, serve.
+"""The `vlmvac` command line: demo, backfill, day, report, sql, serve, deploy.
 
 vlmvac demo                                   # the paper's 9-day protocol, offline, then the table
 vlmvac backfill --days 9 --methods replay,naive,cumulative --seeds 0
 vlmvac report
 vlmvac sql "SELECT day, method, f1, queries, energy_j FROM daily_metrics ORDER BY 1, 2"
 vlmvac serve --cron "0 2 * * *"
+vlmvac deploy --pool vlmvac --robots 3      # then: prefect worker start --pool vlmvac
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from .commands import (
     cmd_cluster_eval,
     cmd_day,
     cmd_demo,
+    cmd_deploy,
     cmd_export,
     cmd_predict,
     cmd_pretrain,
@@ -47,6 +49,7 @@ from .options import (
     field_help,
     method_list,
     non_negative,
+    positive,
 )
 from .terminal import add_verbosity, configure
 
@@ -242,6 +245,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_run_options(s, skip=("days",))
     s.set_defaults(func=cmd_serve)
+
+    from .deploy import __doc__ as deploy_doc
+
+    dp = sub.add_parser(
+        "deploy",
+        help="register the nightly flow on a Prefect work pool, one deployment per robot, for "
+        "`prefect worker start --pool NAME` on any machine",
+        description="Register the nightly flow on a Prefect work pool (PREFECT_API_URL must "
+        "point at a running server): one deployment per robot, each firing runs that robot's "
+        "next unfinished day.",
+        epilog=deploy_doc,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    dp.add_argument(
+        "--pool", required=True, help="the work pool (created as a process pool when missing)"
+    )
+    dp.add_argument(
+        "--cron", default="0 2 * * *", help="cron schedule, UTC (default: '0 2 * * *', 02:00)"
+    )
+    dp.add_argument(
+        "--robots",
+        type=positive,
+        default=None,
+        metavar="N",
+        help="deploy robots robot-0 ... robot-(N-1), one deployment each (default: the one "
+        "robot of --robot-id)",
+    )
+    add_run_options(dp, skip=("days",))
+    dp.set_defaults(func=cmd_deploy)
     for command in sub.choices.values():
         add_verbosity(command)
     return p

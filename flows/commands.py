@@ -254,3 +254,51 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     serve_nightly(args.config, args.name, args.cron, args.port, start_server=not args.no_server)
     return 0
+
+
+def cmd_deploy(args: argparse.Namespace) -> int:
+    """vlmvac deploy: the nightly deployments of one or more robots on a Prefect work pool."""
+    from vlmvac.config import DEFAULT_ROBOT
+
+    from .deploy import NoServer, api_url, deploy_nightly, ensure_work_pool, robot_configs
+    from .deploy import robot_ids as fleet_ids
+    from .options import check_unchanged
+    from .throttle import TEACHER_LIMIT, ensure_teacher_limit
+
+    cfg = args.config
+    if args.robots is not None:
+        if cfg.robot_id != DEFAULT_ROBOT:
+            args.parser.error("argument --robots: not with --robot-id (one or the other)")
+        if args.run_id:
+            args.parser.error("argument --run-id: not with --robots (each robot names its run)")
+        configs = robot_configs(cfg, fleet_ids(args.robots))
+    else:
+        configs = [cfg]
+    from vlmvac.runs import RunConfigChanged
+
+    try:
+        for run in configs:
+            check_unchanged(run)
+    except RunConfigChanged as e:
+        args.parser.error(str(e))
+    try:
+        url = api_url()
+    except NoServer as e:
+        print(f"vlmvac deploy: {e}", file=sys.stderr)
+        return 2
+    print(f"Prefect API: {url}")
+    print(ensure_work_pool(args.pool))
+    if cfg.teacher_fleet_limit:
+        print(ensure_teacher_limit(cfg.teacher_fleet_limit, update=True))
+    for name, deployment_id in deploy_nightly(configs, args.pool, args.cron):
+        print(f"deployment {name} ({deployment_id}) on cron '{args.cron}' (UTC)")
+    print(
+        f"\n{len(configs)} robot(s), run(s) {', '.join(c.run_id for c in configs)}; each firing "
+        "runs the run's next unfinished day. Start workers on any machine with vlmvac "
+        f"installed and the storage {configs[0].storage} reachable:\n"
+        f"  PREFECT_API_URL={url} prefect worker start --pool {args.pool}\n"
+        f"Run a night now: prefect deployment run nightly/{configs[0].robot_id}"
+    )
+    if cfg.teacher_fleet_limit:
+        print(f"Change the fleet's teacher limit: prefect gcl update {TEACHER_LIMIT} --limit N")
+    return 0

@@ -189,6 +189,14 @@ def non_negative(s: str) -> int:
     return n
 
 
+def positive(s: str) -> int:
+    """An integer >= 1."""
+    n = int(s)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
 def method_list(s: str) -> list[str]:
     """Comma-separated method names, each one registered."""
     from vlmvac.backends import STRATEGIES
