@@ -7,11 +7,6 @@ Set VLMVAC_SCREENSHOT_DIR to keep the screenshot (how docs/img/prefect-ui.png is
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -19,41 +14,10 @@ from test_browser import CHROMIUM, _leaves_loopback, browser, open_offline  # no
 from tiny import tiny_config
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """A real Prefect server on a free loopback port, stopped at the end: its base URL."""
-    home, port = tmp_path_factory.mktemp("prefect-server"), _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_UI_API_URL": f"{url}/api"}
-    env.pop("PREFECT_API_URL", None)
-    cmd = [sys.executable, "-m", "prefect", "server", "start", "--host", "127.0.0.1"]
-    log = open(home / "server.log", "wb")  # noqa: SIM115  (closed below)
-    proc = subprocess.Popen([*cmd, "--port", str(port)], env=env, stdout=log, stderr=log)
-    try:
-        for _ in range(180):
-            if proc.poll() is not None:
-                pytest.fail(f"prefect server exited: {(home / 'server.log').read_text()[-2000:]}")
-            try:
-                urllib.request.urlopen(f"{url}/api/health", timeout=2)
-                break
-            except OSError:
-                time.sleep(1)
-        else:
-            pytest.fail("prefect server not healthy in 180 s")
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
+def server(prefect_server):
+    """The session's real Prefect server (tests/conftest.py): its base URL."""
+    return prefect_server
 
 
 @pytest.fixture(scope="module")
