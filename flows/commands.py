@@ -259,8 +259,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def cmd_deploy(args: argparse.Namespace) -> int:
     """vlmvac deploy: the nightly deployments of one or more robots on a Prefect work pool."""
     from vlmvac.config import DEFAULT_ROBOT
+    from vlmvac.runs import RunConfigChanged
 
-    from .deploy import NoServer, api_url, deploy_nightly, ensure_work_pool, robot_configs
+    from .deploy import (
+        NoServer,
+        api_url,
+        deploy_nightly,
+        deployment_parameters,
+        ensure_work_pool,
+        robot_configs,
+    )
     from .deploy import robot_ids as fleet_ids
     from .options import check_unchanged
     from .throttle import TEACHER_LIMIT, ensure_teacher_limit
@@ -274,8 +282,6 @@ def cmd_deploy(args: argparse.Namespace) -> int:
         configs = robot_configs(cfg, fleet_ids(args.robots))
     else:
         configs = [cfg]
-    from vlmvac.runs import RunConfigChanged
-
     try:
         for run in configs:
             check_unchanged(run)
@@ -286,16 +292,25 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     except NoServer as e:
         print(f"vlmvac deploy: {e}", file=sys.stderr)
         return 2
+    from prefect.deployments.runner import DeploymentApplyError
+    from prefect.exceptions import PrefectHTTPStatusError
+
     print(f"Prefect API: {url}")
-    print(ensure_work_pool(args.pool))
-    if cfg.teacher_fleet_limit:
-        print(ensure_teacher_limit(cfg.teacher_fleet_limit, update=True))
-    for name, deployment_id in deploy_nightly(configs, args.pool, args.cron):
-        print(f"deployment {name} ({deployment_id}) on cron '{args.cron}' (UTC)")
+    try:
+        print(ensure_work_pool(args.pool))
+        if cfg.teacher_fleet_limit:
+            print(ensure_teacher_limit(cfg.teacher_fleet_limit, update=True))
+        for name, deployment_id in deploy_nightly(configs, args.pool, args.cron):
+            print(f"deployment {name} ({deployment_id}) on cron '{args.cron}' (UTC)")
+    except (DeploymentApplyError, PrefectHTTPStatusError) as e:  # the server refused
+        print(
+            f"vlmvac deploy: the Prefect server refused: {str(e).splitlines()[0]}", file=sys.stderr
+        )
+        return 1
     print(
         f"\n{len(configs)} robot(s), run(s) {', '.join(c.run_id for c in configs)}; each firing "
         "runs the run's next unfinished day. Start workers on any machine with vlmvac "
-        f"installed and the storage {configs[0].storage} reachable:\n"
+        f"installed and the storage {deployment_parameters(configs[0])['storage']} reachable:\n"
         f"  PREFECT_API_URL={url} prefect worker start --pool {args.pool}\n"
         f"Run a night now: prefect deployment run nightly/{configs[0].robot_id}"
     )

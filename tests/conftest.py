@@ -1,5 +1,6 @@
 """Shared test setup: offline, quiet, thread-limited, Prefect state in a temp dir."""
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -31,6 +32,31 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def drain_prefect_workers() -> None:
+    """Send what Prefect's event and log workers hold, and stop them. They are process-wide
+    singletons bound to the first server they talk to: without this, task runs of the next
+    server's flows (recorded from events) would go to the previous one."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    with contextlib.suppress(RuntimeError):  # never started
+        APILogWorker.instance().drain()
+    EventsWorker.drain_all()
+
+
+@contextlib.contextmanager
+def prefect_api(server: str):
+    """This process's Prefect calls go to the real server at base URL `server` inside."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    drain_prefect_workers()
+    try:
+        with temporary_settings({PREFECT_API_URL: f"{server}/api"}):
+            yield
+    finally:
+        drain_prefect_workers()
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ from vlmvac.pool import Pool
 
 
 @pytest.mark.parametrize(
-    "cmd", ["demo", "reproduce", "pretrain", "backfill", "day", "report", "sql", "serve"]
+    "cmd", ["demo", "reproduce", "pretrain", "backfill", "day", "report", "sql", "serve", "deploy"]
 )
 def test_every_subcommand_explains_itself(cmd, capsys):
     with pytest.raises(SystemExit) as e:

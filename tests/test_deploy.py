@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port
+from conftest import free_port, prefect_api
 
 from flows.cli import main
 
@@ -20,12 +20,6 @@ TINY_ARGS = [
     "--base", "scratch", "--frames-per-day", "6", "--image-size", "96", "--epochs", "1",
     "--max-train-seconds", "2", "--embedder", "tfidf", "--threads", "1", "--holdout-frames", "0",
 ]  # fmt: skip
-
-
-def _api(server: str):
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
-    return temporary_settings({PREFECT_API_URL: f"{server}/api"})
 
 
 def _one_line(err: str) -> str:
@@ -101,7 +95,7 @@ def test_a_worker_runs_each_robots_night(prefect_server, worker, tmp_path, capsy
 
     storage = tmp_path / "storage"
     args = ["deploy", "--pool", "test-pool", "--robots", "2", "--teacher-fleet-limit", "2"]
-    with _api(prefect_server):
+    with prefect_api(prefect_server):
         assert main([*args, "--storage", str(storage), *TINY_ARGS]) == 0
         out = capsys.readouterr().out
         assert "work pool test-pool (process) created" in out
@@ -198,7 +192,7 @@ def test_the_fleet_limit_holds_teacher_requests_to_its_slots(prefect_server, tmp
     assert free.max_active > 1  # without a limit, requests overlap
 
     cfg = tiny_config(tmp_path, teacher_fleet_limit=1)
-    with _api(prefect_server):
+    with prefect_api(prefect_server):
         ensure_teacher_limit(1, update=True)  # another test may have made it with more slots
         slow = _SlowTeacher()
         teacher = throttled(slow, teacher_throttle(cfg))

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 import pytest
+from conftest import prefect_api
 from test_browser import CHROMIUM, _leaves_loopback, browser, open_offline  # noqa: F401
 from tiny import tiny_config
 
@@ -24,12 +25,11 @@ def server(prefect_server):
 def backfilled(server, tmp_path_factory):
     """A 2-day replay backfill run against the server: (server URL, its artifacts)."""
     from prefect.client.orchestration import get_client
-    from prefect.settings import PREFECT_API_URL, temporary_settings
 
     from flows.day import backfill
 
     cfg = tiny_config(tmp_path_factory.mktemp("storage"), holdout_frames=4)
-    with temporary_settings({PREFECT_API_URL: f"{server}/api"}):
+    with prefect_api(server):
         rows = backfill(cfg.to_dict(), days=2, methods=["replay"], seeds=[0])
         with get_client(sync_client=True) as client:
             artifacts = client.read_artifacts()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections import Counter
@@ -26,6 +27,7 @@ from vlmvac.teacher import (
     parse_answer,
     query_frames,
     summarize,
+    throttled,
     to_label,
 )
 from vlmvac.teacher.simulated import ITEM_ACTION, ITEM_SYNONYMS, canonical_floor
@@ -329,6 +331,26 @@ def test_cached_teacher_asks_each_frame_once(tmp_path) -> None:
     assert inner.calls == 6 and all(r.cached for r in second)
     assert [r.raw for r in first] == [r.raw for r in second]
     assert summarize(second)["prompt_tokens"] == 0 and summarize(first)["prompt_tokens"] == 600
+
+
+def test_a_throttle_holds_each_request_but_never_a_cache_hit(tmp_path) -> None:
+    held, inner = [], CountingTeacher()
+
+    @contextlib.contextmanager
+    def slot():
+        held.append(inner.calls)  # entered before the request it holds
+        yield
+
+    frames = world_frames(5)
+    teacher = throttled(CachedTeacher(inner, ReplyCache(tmp_path)), slot)
+    assert query_frames(frames, teacher, SimulatedGrounder(), concurrency=1)
+    assert held == [0, 1, 2, 3, 4]
+    second = query_frames(frames, teacher, SimulatedGrounder())
+    assert all(r.cached for r in second) and len(held) == 5  # hits take no slot
+    plain = CountingTeacher()
+    assert throttled(plain, None) is plain
+    query_frames(frames[:2], throttled(plain, slot), SimulatedGrounder(), concurrency=1)
+    assert len(held) == 7 and throttled(plain, slot).model == "counting-model"
 
 
 # ---------------------------------------------------------------- query_frames
