@@ -162,7 +162,9 @@ def build_backends(cfg: RunConfig, api_key: str | None = None, **given: Any) -> 
         raise TypeError(f"Backends has no {', '.join(sorted(unknown))}")
     make: dict[str, Callable[[], Any]] = {
         "pool": lambda: Pool(cfg.storage),
-        "source": lambda: make_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size),
+        "source": lambda: make_source(
+            cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size, cfg.robot_id
+        ),
         "student": lambda: STUDENTS[cfg.student](),
         "teacher": lambda: TEACHERS[cfg.teacher](cfg, api_key),
         "grounder": lambda: GROUNDERS[cfg.grounder](cfg),

@@ -383,12 +383,12 @@ class Day:
         if cfg.holdout_frames <= 0 or cfg.source != "world":
             return []
         from vlmvac.metrics import evaluate as prf1
-        from vlmvac.world import make_frames, room_for_day
+        from vlmvac.world import home_for, make_frames
 
-        out = []
-        for room in dict.fromkeys(room_for_day(d) for d in range(1, self.day + 1)):
-            tag = f"holdout-{room}"
-            frames = make_frames(cfg.seed, room, cfg.holdout_frames, cfg.image_size, tag=tag)
+        home, out = home_for(cfg.robot_id, cfg.seed), []
+        for room in dict.fromkeys(home.room_for_day(d) for d in range(1, self.day + 1)):
+            tag, n = f"holdout-{room}", cfg.holdout_frames
+            frames = make_frames(home.world_seed, room, n, cfg.image_size, tag=tag, home=home)
             dets = trained.student.predict([f.image for f in frames])
             m = prf1(dets, [f.truth for f in frames], conf=cfg.gate_threshold)
             out.append(rows.holdout_row(self.keys, room, len(frames), m))

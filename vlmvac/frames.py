@@ -82,23 +82,41 @@ class WorldSource:
     image_size: int = 128
     spec: str = "world"
     has_truth: bool = True
+    robot_id: str = "robot-0"  # whose home: robot-0's is the paper's
     usage = "world"
+
+    @property
+    def home(self):
+        """The robot's home (`vlmvac.world.home_for`)."""
+        from vlmvac.world import home_for
+
+        return home_for(self.robot_id, self.seed)
 
     def load_day(self, day: int) -> DayFrames:
         from vlmvac.world import make_day
 
-        return DayFrames(make_day(self.seed, day, self.frames_per_day, self.image_size))
+        home = self.home
+        return DayFrames(make_day(home.world_seed, day, self.frames_per_day, self.image_size, home))
 
     def truth(self, frame_id: str) -> Label | None:
         """The ground truth of one of this world's day frames."""
         from vlmvac.world import day_frame
 
-        return day_frame(self.seed, frame_id, self.frames_per_day, self.image_size).truth
+        home = self.home
+        frame = day_frame(home.world_seed, frame_id, self.frames_per_day, self.image_size, home)
+        return frame.truth
 
     @classmethod
-    def from_arg(cls, arg: str, seed: int, frames_per_day: int | None, image_size: int):
+    def from_arg(
+        cls,
+        arg: str,
+        seed: int,
+        frames_per_day: int | None,
+        image_size: int,
+        robot_id: str = "robot-0",
+    ):
         """`world` takes no argument."""
-        return cls(seed, frames_per_day, image_size)
+        return cls(seed, frames_per_day, image_size, robot_id=robot_id)
 
 
 @dataclass
@@ -227,7 +245,11 @@ class VideoSource:
 
 
 def parse_source(
-    spec: str, seed: int = 0, frames_per_day: int | None = None, image_size: int = 128
+    spec: str,
+    seed: int = 0,
+    frames_per_day: int | None = None,
+    image_size: int = 128,
+    robot_id: str = "robot-0",
 ) -> FrameSource:
     """The source a spec names, without looking at the disk; FrameSourceError for a bad spec."""
     kind, _, arg = spec.partition(":")
@@ -239,14 +261,22 @@ def parse_source(
         )
     if kind != "world" and not arg:
         raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
+    if kind == "world":  # the only source with homes: real frames are the robot's own
+        return cls.from_arg(arg, seed, frames_per_day, image_size, robot_id)
     return cls.from_arg(arg, seed, frames_per_day, image_size)
 
 
 def make_source(
-    spec: str, seed: int = 0, frames_per_day: int | None = None, image_size: int = 128
+    spec: str,
+    seed: int = 0,
+    frames_per_day: int | None = None,
+    image_size: int = 128,
+    robot_id: str = "robot-0",
 ) -> FrameSource:
-    """A frame source from its spec: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`."""
-    src = parse_source(spec, seed, frames_per_day, image_size)
+    """A frame source from its spec: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`.
+
+    The world draws `robot_id`'s home (robot-0's is the paper's)."""
+    src = parse_source(spec, seed, frames_per_day, image_size, robot_id)
     if isinstance(src, FolderSource):
         src.check()  # a folder that is not there is an error now, not on the first day
     return src

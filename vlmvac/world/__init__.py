@@ -6,6 +6,7 @@ import re
 
 from vlmvac.types import Frame
 from vlmvac.world.floors import ROOMS
+from vlmvac.world.home import Home, home_for
 from vlmvac.world.items import ACTION, CATEGORIES
 from vlmvac.world.mosaic import save_mosaic
 from vlmvac.world.render import render_frame
@@ -23,11 +24,13 @@ from vlmvac.world.schedule import (
 __all__ = [
     "ACTION",
     "CATEGORIES",
+    "Home",
     "ROOMS",
     "ROOM_ITEMS",
     "day_counts",
     "day_frame",
     "day_plan",
+    "home_for",
     "make_day",
     "make_frames",
     "render_frame",
@@ -38,29 +41,43 @@ __all__ = [
 
 
 def make_day(
-    seed: int, day: int, frames_per_day: int | None = None, image_size: int = 128
+    seed: int,
+    day: int,
+    frames_per_day: int | None = None,
+    image_size: int = 128,
+    home: Home | None = None,
 ) -> list[Frame]:
-    """All frames of one operating day (1-based), with ground truth, in schedule order."""
-    plan = day_plan(seed, day, frames_per_day)
-    return [_day_frame(seed, day, i, category, image_size) for i, category in enumerate(plan)]
+    """All frames of one operating day (1-based), with ground truth, in schedule order.
+
+    `seed` is the world seed; `home` (default: the paper's) orders the floors and picks the items.
+    """
+    plan = day_plan(seed, day, frames_per_day, home)
+    return [_day_frame(seed, day, i, category, image_size, home) for i, category in enumerate(plan)]
 
 
 def day_frame(
-    seed: int, frame_id: str, frames_per_day: int | None = None, image_size: int = 128
+    seed: int,
+    frame_id: str,
+    frames_per_day: int | None = None,
+    image_size: int = 128,
+    home: Home | None = None,
 ) -> Frame:
     """The frame of `make_day` named `frame_id`, drawn again on its own."""
     m = _DAY_FRAME_ID.fullmatch(frame_id)
     if m is None or int(m["seed"]) != seed:
         raise ValueError(f"{frame_id!r} is not a day frame of world seed {seed}")
     day, index = int(m["day"]), int(m["index"])
-    return _day_frame(seed, day, index, day_plan(seed, day, frames_per_day)[index], image_size)
+    category = day_plan(seed, day, frames_per_day, home)[index]
+    return _day_frame(seed, day, index, category, image_size, home)
 
 
 _DAY_FRAME_ID = re.compile(r"w(?P<seed>\d+)-d(?P<day>\d+)-(?P<index>\d+)")
 
 
-def _day_frame(seed: int, day: int, index: int, category: str, image_size: int) -> Frame:
-    room = room_for_day(day)
+def _day_frame(
+    seed: int, day: int, index: int, category: str, image_size: int, home: Home | None
+) -> Frame:
+    room = room_for_day(day, home)
     image, truth = render_frame(frame_rng(seed, day, index), room, category, image_size)
     return Frame(f"w{seed}-d{day}-{index:04d}", image, day, room, truth)
 
@@ -72,12 +89,13 @@ def make_frames(
     image_size: int = 128,
     categories: list[str] | None = None,
     tag: str = "x",
+    home: Home | None = None,
 ) -> list[Frame]:
     """n frames of one room (day 0) in the schedule's proportions or over `categories` equally."""
     if room not in ROOMS:
         raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
     frames = []
-    for i, category in enumerate(frames_plan(seed, room, n, categories, tag)):
+    for i, category in enumerate(frames_plan(seed, room, n, categories, tag, home)):
         image, truth = render_frame(tag_frame_rng(seed, tag, i), room, category, image_size)
         frames.append(Frame(f"w{seed}-{tag}-{i:04d}", image, 0, room, truth))
     return frames

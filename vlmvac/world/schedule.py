@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import zlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vlmvac.world.floors import ROOMS
 from vlmvac.world.items import COMMON
+
+if TYPE_CHECKING:
+    from vlmvac.world.home import Home
 
 ROOM_ITEMS = {
     "gray carpet": ("pet feces", "ring", "chair leg", "socks"),
@@ -20,16 +24,24 @@ COMMON_FRAMES, SPECIFIC_FRAMES, SPREAD = 50, 30, 5
 _DAY_FRAME, _DAY_PLAN, _TAG_FRAME, _TAG_PLAN = 0, 1, 2, 3
 
 
-def room_for_day(day: int) -> str:
-    """The room visited on (1-based) day `day`: gray carpet, wooden floor, zigzag carpet, repeat."""
+def room_for_day(day: int, home: Home | None = None) -> str:
+    """The room visited on (1-based) day `day`: gray carpet, wooden floor, zigzag carpet, repeat
+    (or `home`'s floors in its order)."""
+    if home is not None:
+        return home.room_for_day(day)
     if day < 1:
         raise ValueError(f"days are 1-based, got {day}")
     return ROOMS[(day - 1) % len(ROOMS)]
 
 
-def room_categories(room: str) -> tuple[str, ...]:
+def room_items(room: str, home: Home | None = None) -> tuple[str, ...]:
+    """The room's 4 specific categories (the paper's, or those of `home`)."""
+    return ROOM_ITEMS[room] if home is None else home.room_items(room)
+
+
+def room_categories(room: str, home: Home | None = None) -> tuple[str, ...]:
     """The 7 categories seen in a room: the 3 common ones, then its 4 specific ones."""
-    return COMMON + ROOM_ITEMS[room]
+    return COMMON + room_items(room, home)
 
 
 def apportion(weights: dict[str, float], n: int) -> dict[str, int]:
@@ -50,14 +62,16 @@ def apportion(weights: dict[str, float], n: int) -> dict[str, int]:
     return dict(zip(names, counts.tolist(), strict=True))
 
 
-def day_counts(seed: int, day: int, frames_per_day: int | None = None) -> dict[str, int]:
+def day_counts(
+    seed: int, day: int, frames_per_day: int | None = None, home: Home | None = None
+) -> dict[str, int]:
     """Frames per category for a day: 50 +- 5 common, 30 +- 5 specific, or scaled to frames_per_day."""
     rng = np.random.default_rng([seed, _DAY_PLAN, day])
-    room = room_for_day(day)
+    room = room_for_day(day, home)
     counts = {
         c: int(rng.integers(COMMON_FRAMES - SPREAD, COMMON_FRAMES + SPREAD + 1)) for c in COMMON
     }
-    for c in ROOM_ITEMS[room]:
+    for c in room_items(room, home):
         counts[c] = int(rng.integers(SPECIFIC_FRAMES - SPREAD, SPECIFIC_FRAMES + SPREAD + 1))
     if frames_per_day is not None:
         counts = apportion(counts, int(frames_per_day))
@@ -69,10 +83,12 @@ def _shuffled(rng: np.random.Generator, counts: dict[str, int]) -> list[str]:
     return [plan[i] for i in rng.permutation(len(plan))]
 
 
-def day_plan(seed: int, day: int, frames_per_day: int | None = None) -> list[str]:
+def day_plan(
+    seed: int, day: int, frames_per_day: int | None = None, home: Home | None = None
+) -> list[str]:
     """The category of each frame of a day, in (shuffled, deterministic) frame order."""
     rng = np.random.default_rng([seed, _DAY_PLAN, day, 1])
-    return _shuffled(rng, day_counts(seed, day, frames_per_day))
+    return _shuffled(rng, day_counts(seed, day, frames_per_day, home))
 
 
 def tag_key(tag: str) -> int:
@@ -80,11 +96,18 @@ def tag_key(tag: str) -> int:
     return zlib.crc32(tag.encode())
 
 
-def frames_plan(seed: int, room: str, n: int, categories: list[str] | None, tag: str) -> list[str]:
+def frames_plan(
+    seed: int,
+    room: str,
+    n: int,
+    categories: list[str] | None,
+    tag: str,
+    home: Home | None = None,
+) -> list[str]:
     """Categories for `make_frames`: the room's schedule proportions, or the given list equally."""
     if categories is None:
         weights = {c: float(COMMON_FRAMES) for c in COMMON}
-        weights.update({c: float(SPECIFIC_FRAMES) for c in ROOM_ITEMS[room]})
+        weights.update({c: float(SPECIFIC_FRAMES) for c in room_items(room, home)})
     else:
         weights = {c: 1.0 for c in categories}
     rng = np.random.default_rng([seed, _TAG_PLAN, tag_key(tag)])
