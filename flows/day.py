@@ -5,8 +5,6 @@ python -m flows.day   # runs day 1 of the default replay run under ./storage
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.runtime import flow_run
@@ -15,11 +13,12 @@ from vlmvac.artifacts import artifact_key
 from vlmvac.backends import build_backends
 from vlmvac.config import RunConfig
 from vlmvac.day import Day
-from vlmvac.runs import day_done, next_day
+from vlmvac.runs import next_day
 from vlmvac.student import ensure_base
 from vlmvac.teacher.base import TeacherUnavailable
 
 from .artifacts import BackfillProgress, publish_day
+from .fanout import run_chains, worker_threads
 from .params import RunConfigModel, config_dict, run_config
 
 # Coarse tasks, one per step of `vlmvac.day.Day`: Prefect costs ~10 ms a task, so never one task
@@ -131,34 +130,6 @@ def operating_day(config: RunConfigModel, day: int, restart: bool = False) -> di
 PROGRESS = [False]
 
 
-def _run_days(
-    cfg: RunConfig, days: int, force: bool, logger, progress: BackfillProgress
-) -> list[dict]:
-    """Days 1..days of one run, in order; finished days are skipped unless forced.
-
-    A day some of whose teacher requests failed is not done: the run stops there (later days
-    would train on it), and a re-run asks those frames again.
-    """
-    rows = []
-    for day in range(1, days + 1):
-        if not force and day_done(cfg, day):
-            logger.info("%s day %d already done, skipped (--force redoes it)", cfg.run_id, day)
-            progress.day_done(cfg.run_id, day, None)
-            continue
-        rows.append(operating_day(cfg.to_dict(), day, restart=force and day == 1))
-        progress.day_done(cfg.run_id, day, rows[-1])
-        if rows[-1].get("failed"):
-            logger.warning(
-                "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
-                "here and a re-run asks them again",
-                cfg.run_id,
-                day,
-                rows[-1]["failed"],
-            )
-            break
-    return rows
-
-
 @flow(name="backfill", flow_run_name=_backfill_name)
 def backfill(
     config: RunConfigModel,
@@ -170,37 +141,20 @@ def backfill(
 ) -> list[dict]:
     """Run virtual days 1..days in order for every method and seed; finished days are skipped.
 
-    With workers > 1, that many runs go side by side (each in its own thread, one torch thread
-    each): on a small CPU one bf16 training thread per core is the fastest layout.
+    With workers > 1 the runs go side by side on a Dask LocalCluster of that many worker
+    processes, through prefect-dask (one torch thread each: on a small CPU one bf16 training
+    thread per core is the fastest layout); see `flows.fanout`. workers=1 runs in this process.
     """
-    config = config_dict(config)
+    config = worker_threads(config_dict(config), workers, None)
     runs = [
-        RunConfig.from_dict(
-            {
-                **config,
-                "method": m,
-                "seed": s,
-                "run_id": "",
-                **({"threads": 1} if workers > 1 else {}),
-            }
-        )
+        RunConfig.from_dict({**config, "method": m, "seed": s, "run_id": ""})
         for s in seeds
         for m in methods
     ]
-    logger = get_run_logger()  # worker threads have no flow context of their own
     if runs:  # every run starts from the same pretrained base: build it once, before fanning out
-        ensure_base(runs[0], log=logger.info)
+        ensure_base(runs[0], log=get_run_logger().info)
     progress = BackfillProgress(flow_run.name or "backfill", len(runs) * days)
-    if workers <= 1:
-        rows = [row for cfg in runs for row in _run_days(cfg, days, force, logger, progress)]
-    else:
-        # Cumulative trains on everything each night, so it is the longest run: start it first.
-        order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
-        with ThreadPoolExecutor(workers) as pool:
-            futures = {
-                i: pool.submit(_run_days, runs[i], days, force, logger, progress) for i in order
-            }
-            rows = [row for i in range(len(runs)) for row in futures[i].result()]
+    rows = run_chains(runs, days, force, progress, workers)
     if runs:
         progress.finish(runs[0])
     return rows

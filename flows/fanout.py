@@ -1,0 +1,196 @@
+"""Chains of days side by side: each chain (one run) runs its days once, in day order, on Dask.
+
+`run_chains` is what `backfill --workers K` and `fleet` share. With one worker and no Dask
+address every day runs in this process as before (no cluster is started). Otherwise each day of
+each chain is one `chain-day` task submitted through prefect-dask's `DaskTaskRunner`: to a
+`distributed.LocalCluster` of K worker processes (one thread each, torch on one thread) or to an
+existing scheduler at `dask_address`. Day d of a chain takes day d-1's outcome as an input, so
+Dask runs it only after that day, and never after a day that failed or was not done.
+
+How the workers reach Prefect. With no PREFECT_API_URL the flow talks to the temporary server
+Prefect started in this process, and its settings say `api.url = None`. prefect-dask ships the
+flow's settings to each task, so a worker would start a temporary server of its own (its own
+SQLite under PREFECT_HOME, not the flow's UI). `worker_settings` therefore submits the tasks
+under the API URL this flow's client really uses (the temporary server's loopback address, or
+the configured one): each day's `operating-day` flow, its tasks, artifacts and logs land on the
+same server as the parent flow, from whichever worker ran it. A remote cluster (`--dask-address`)
+must reach that URL too: run the flow against a real `prefect server start` and set
+PREFECT_API_URL to an address the workers can reach.
+
+Resume. A day is skipped when `vlmvac.runs.day_done` says it finished (its metrics row and a
+whole checkpoint); every write of a (run, day) partition replaces the previous one, so a day
+killed half-way (the CLI, or a worker: Dask reruns its task elsewhere) is simply run again and
+no row is duplicated or lost.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from prefect import get_run_logger, task
+from prefect.cache_policies import NO_CACHE
+
+from vlmvac.config import RunConfig
+from vlmvac.runs import day_done
+
+from .artifacts import BackfillProgress
+
+# What a worker process needs before torch or sklearn load: one thread each, the CLI's marker (so
+# a killed command's reaper stops its workers too) and Prefect's offline settings are inherited.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def chain_day(config: dict, run_id: str, day: int, force: bool, previous: dict | None) -> dict:
+    """Day `day` of one run: skipped when done, blocked after a day that is not, else run.
+
+    Returns {run_id, day, status: ran|failed|skipped|blocked, row (the metrics row, when run)}.
+    """
+    cfg = RunConfig.from_dict(config)
+    logger = get_run_logger()
+    out = {"run_id": run_id, "day": day, "row": None}
+    if previous is not None and previous["status"] in ("failed", "blocked"):
+        return {**out, "status": "blocked"}
+    if not force and day_done(cfg, day):
+        logger.info("%s day %d already done, skipped (--force redoes it)", run_id, day)
+        return {**out, "status": "skipped"}
+    from .day import operating_day
+
+    row = operating_day(cfg.to_dict(), day, restart=force and day == 1)
+    if row.get("failed"):
+        logger.warning(
+            "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
+            "here and a re-run asks them again",
+            run_id,
+            day,
+            row["failed"],
+        )
+        return {**out, "status": "failed", "row": row}
+    return {**out, "status": "ran", "row": row}
+
+
+chain_day_task = task(
+    chain_day,
+    name="chain-day",
+    task_run_name="{run_id}-day-{day}",
+    cache_policy=NO_CACHE,
+    persist_result=False,
+)
+
+
+def dask_runner(workers: int, address: str | None = None):
+    """prefect-dask's DaskTaskRunner: a LocalCluster of `workers` processes, or `address`."""
+    from prefect_dask import DaskTaskRunner
+
+    if address:
+        return DaskTaskRunner(address=address)
+    cluster = dict(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        silence_logs=logging.ERROR,  # the cluster's own chatter; the progress display says enough
+        env={**WORKER_ENV},
+    )
+    return DaskTaskRunner(cluster_kwargs=cluster)
+
+
+@contextmanager
+def worker_settings() -> Iterator[None]:
+    """Tasks submitted inside report to the API this flow uses, even Prefect's temporary one."""
+    from prefect.client.orchestration import get_client
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    with get_client(sync_client=True) as client:
+        url = str(client.api_url)
+    with temporary_settings(updates={PREFECT_API_URL: url}):
+        yield
+
+
+def parallel(workers: int, address: str | None) -> bool:
+    """Whether the days fan out over Dask (more than one worker, or a cluster named)."""
+    return bool(address) or workers > 1
+
+
+def run_chains(
+    runs: list[RunConfig],
+    days: int,
+    force: bool,
+    progress: BackfillProgress,
+    workers: int = 1,
+    address: str | None = None,
+) -> list[dict]:
+    """Days 1..days of every run, each run's days in order; the metrics rows of the days run.
+
+    A day whose teacher requests partly failed is not done, and its run stops there. A day that
+    raised stops its run too; the first such error is raised once every other run has finished.
+    """
+    if not parallel(workers, address):
+        rows = []
+        for cfg in runs:
+            prev = None
+            for day in range(1, days + 1):
+                prev = chain_day(cfg.to_dict(), cfg.run_id, day, force, prev)
+                if prev["status"] == "blocked":
+                    break
+                progress.day_done(cfg.run_id, day, prev["row"])
+                rows += [prev["row"]] if prev["row"] else []
+        return rows
+    return _run_on_dask(runs, days, force, progress, workers, address)
+
+
+def _run_on_dask(
+    runs: list[RunConfig],
+    days: int,
+    force: bool,
+    progress: BackfillProgress,
+    workers: int,
+    address: str | None,
+) -> list[dict]:
+    from prefect.futures import as_completed
+
+    logger = get_run_logger()
+    # Cumulative trains on everything each night, so its runs are the longest: start them first.
+    order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
+    futures, where = [], {}
+    with dask_runner(workers, address) as runner, worker_settings():
+        for i in order:
+            cfg, prev = runs[i], None
+            for day in range(1, days + 1):
+                params = dict(config=cfg.to_dict(), run_id=cfg.run_id, day=day, force=force)
+                prev = runner.submit(chain_day_task, parameters={**params, "previous": prev})
+                futures.append(prev)
+                where[prev] = (i, day)
+        outcomes, errors = {}, []
+        for fut in as_completed(futures):
+            i, day = where[fut]
+            try:
+                out = fut.result()
+            except Exception as e:  # kept, raised once the other runs are done
+                logger.error("%s day %d: %s: %s", runs[i].run_id, day, type(e).__name__, e)
+                errors.append(e)
+                continue
+            outcomes[i, day] = out
+            if out["status"] != "blocked":
+                progress.day_done(out["run_id"], out["day"], out["row"])
+        if not address:  # our own workers exit next: send their last logs and events first
+            runner.client.run(_flush_prefect)
+    if errors:
+        raise errors[0]
+    return [outcomes[k]["row"] for k in sorted(outcomes) if outcomes[k]["row"] is not None]
+
+
+async def _flush_prefect() -> None:
+    """On a worker: send its buffered Prefect logs and events (a closing worker would drop them)."""
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    for service in (APILogWorker, EventsWorker):
+        await service.drain_all(timeout=10, at_exit=False)
+
+
+def worker_threads(config: dict, workers: int, address: str | None) -> dict:
+    """A run's config as it runs beside others: one torch thread (one bf16 thread per core is
+    the fastest layout on a small CPU)."""
+    return {**config, "threads": 1} if parallel(workers, address) else config
