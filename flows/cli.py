@@ -2,6 +2,7 @@
 
 vlmvac demo                                   # the paper's 9-day protocol, offline, then the table
 vlmvac backfill --days 9 --methods replay,naive,cumulative --seeds 0
+vlmvac fleet --robots 8 --days 3 --workers 2    # 8 robots, each in its own home, on Dask
 vlmvac report
 vlmvac sql "SELECT day, method, f1, queries, energy_j FROM daily_metrics ORDER BY 1, 2"
 vlmvac serve --cron "0 2 * * *"
@@ -28,6 +29,7 @@ from .commands import (
     cmd_day,
     cmd_demo,
     cmd_export,
+    cmd_fleet,
     cmd_predict,
     cmd_pretrain,
     cmd_report,
@@ -47,6 +49,7 @@ from .options import (
     field_help,
     method_list,
     non_negative,
+    positive,
 )
 from .terminal import add_verbosity, configure
 
@@ -106,6 +109,37 @@ def build_parser() -> argparse.ArgumentParser:
     add_runs(b, "0")
     add_run_options(b, skip=PER_RUN)
     b.set_defaults(func=cmd_backfill)
+
+    f = sub.add_parser(
+        "fleet",
+        help="N robots, each in its own home, running days 1..D per method, fanned out on Dask",
+    )
+    f.add_argument(
+        "--robots", type=positive, required=True, help="robots robot-0..robot-{N-1} (N >= 1)"
+    )
+    f.add_argument(
+        "--methods",
+        type=method_list,
+        default=["replay"],
+        help=f"comma-separated; {field_help('method')} (default: replay)",
+    )
+    where = f.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=positive,
+        default=2,
+        help="worker processes of a local Dask cluster, one thread each (default: 2)",
+    )
+    where.add_argument(
+        "--dask-address",
+        default=None,
+        help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of a local cluster "
+        "(its workers must reach PREFECT_API_URL and the storage)",
+    )
+    f.add_argument("--force", action="store_true", help="redo days that already finished")
+    f.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    add_run_options(f, skip=(*PER_RUN, "robot_id"))
+    f.set_defaults(func=cmd_fleet)
 
     o = sub.add_parser("day", help="run one operating day of one run as a Prefect flow")
     o.add_argument(

@@ -25,6 +25,33 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     return _not_done(rows)
 
 
+def cmd_fleet(args: argparse.Namespace) -> int:
+    """vlmvac fleet: robots x methods x days on Dask, then the report."""
+    from vlmvac.runs import fleet_runs
+
+    from .fleet import fleet
+    from .terminal import fleet_progress
+
+    cfg, t0 = args.config, time.perf_counter()
+    runs = fleet_runs(cfg.to_dict(), args.robots, args.methods)
+    robots = {r.run_id: r.robot_id for r in runs}
+    with fleet_progress(robots, cfg.days, getattr(args, "progress", False)):
+        rows = fleet(
+            cfg.to_dict(),
+            args.robots,
+            cfg.days,
+            args.methods,
+            args.force,
+            args.workers,
+            args.dask_address,
+        )
+    _print_report(cfg.storage, not args.no_plots)
+    where = args.dask_address or f"{args.workers} local Dask worker(s)"
+    print(f"\nfleet: {args.robots} robot(s) x {cfg.days} day(s) on {where}; {len(rows)} day(s) ran")
+    print(f"wall time {time.perf_counter() - t0:.0f} s")
+    return _not_done(rows)
+
+
 def _not_done(rows: list[dict]) -> int:
     """1 (with one line each on stderr) when a day ran with failed teacher requests, else 0."""
     bad = [r for r in rows if r.get("failed")]

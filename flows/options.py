@@ -99,6 +99,10 @@ def checked_config(args: argparse.Namespace) -> None:
         )
     if hasattr(args, "cron"):
         _check_cron(args)
+    if getattr(args, "dask_address", None):
+        why = check_dask_address(args.dask_address)
+        if why:
+            args.parser.error(f"argument --dask-address: {why}")
     try:
         for run in _runs(args, cfg):
             day = getattr(args, "day", None)
@@ -113,8 +117,14 @@ def checked_config(args: argparse.Namespace) -> None:
 
 
 def _runs(args: argparse.Namespace, cfg: RunConfig) -> list[RunConfig]:
-    """The runs a command will run: one, or --methods x --seeds."""
+    """The runs a command will run: one, --methods x --seeds, or a fleet's robots x --methods."""
     methods, seeds = getattr(args, "methods", None), getattr(args, "seeds", None)
+    if getattr(args, "robots", None) is not None:
+        from vlmvac.runs import fleet_runs
+
+        if not methods:
+            args.parser.error("argument --methods: give at least one method")
+        return fleet_runs(cfg.to_dict(), args.robots, methods)
     if methods is None and seeds is None:
         return [cfg]
     if methods is not None and not methods:
@@ -213,3 +223,30 @@ def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
     p.add_argument("--force", action="store_true", help="redo days that already finished")
     add_workers(p)
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+
+
+def positive(s: str) -> int:
+    """An integer >= 1."""
+    n = int(s)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def check_dask_address(address: str, timeout_s: float = 3.0) -> str | None:
+    """Why `address` is not a reachable Dask scheduler (tcp://HOST:PORT), or None when it is."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(address)
+        host, port = u.hostname, u.port
+    except ValueError as e:
+        return f"{address!r} is not an address ({e}); e.g. tcp://10.0.0.5:8786"
+    if u.scheme not in ("tcp", "tls") or not host or not port:
+        return f"{address!r} is not a Dask scheduler address; e.g. tcp://10.0.0.5:8786"
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return None
+    except OSError as e:
+        return f"no Dask scheduler answers at {address} ({e.strerror or e})"

@@ -74,6 +74,42 @@ def runs_progress(total: int, enabled: bool) -> Iterator[None]:
         bar.close()
 
 
+@contextmanager
+def fleet_progress(robots: dict[str, str], days: int, enabled: bool) -> Iterator[None]:
+    """One bar per robot (its runs x days) over a fleet, on stderr; `robots` maps run id to robot."""
+    if not enabled:
+        yield
+        return
+    from collections import Counter
+
+    from tqdm import tqdm
+
+    from .artifacts import LISTENERS
+
+    per = Counter(robots.values())
+    bars = {
+        robot: tqdm(total=n * days, desc=robot, unit="day", position=i, dynamic_ncols=True)
+        for i, (robot, n) in enumerate(per.items())
+    }
+
+    def listen(run_id: str, day: int, row: dict | None) -> None:
+        bar = bars.get(robots.get(run_id, ""))
+        if bar is None:
+            return
+        f1 = row.get("f1") if row else None
+        note = f" F1 {f1:.3f}" if f1 is not None else " (done before)" if row is None else ""
+        bar.set_postfix_str(f"{run_id} day {day}{note}")
+        bar.update(1)
+
+    LISTENERS.append(listen)
+    try:
+        yield
+    finally:
+        LISTENERS.remove(listen)
+        for bar in bars.values():
+            bar.close()
+
+
 def rich_wanted(fmt: str) -> bool:
     """Rich tables for the `table` format on a terminal; plain text when piped or asked."""
     return fmt == "table" and sys.stdout.isatty() and os.environ.get("TERM") != "dumb"

@@ -88,3 +88,18 @@ def next_day(cfg: RunConfig) -> int:
     while day_done(cfg, day, pool):
         day += 1
     return day
+
+
+def robot_ids(robots: int) -> list[str]:
+    """A fleet's robots: robot-0 .. robot-{robots-1}."""
+    return [f"robot-{r}" for r in range(robots)]
+
+
+def fleet_runs(config: dict, robots: int, methods: list[str]) -> list[RunConfig]:
+    """One run per (robot, method) of a fleet, robot by robot, each under its default run id
+    (METHOD-sSEED for robot-0, ROBOT-METHOD-sSEED past it)."""
+    return [
+        RunConfig.from_dict({**config, "robot_id": robot, "method": m, "run_id": ""})
+        for robot in robot_ids(robots)
+        for m in methods
+    ]

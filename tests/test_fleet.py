@@ -1,0 +1,122 @@
+"""`vlmvac fleet` on Dask: every (robot, day) once, a re-run adds nothing, a killed run resumes."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from tiny import TINY
+
+from vlmvac.pool import Pool
+from vlmvac.runs import fleet_runs
+from vlmvac.world import home_for
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI_TINY = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0", "--no-plots"]
+
+
+@pytest.fixture
+def fleet_storage(tmp_path) -> str:
+    """The fleet's storage root (a local folder; an s3:// URL drops in here)."""
+    return str(tmp_path / "fleet")
+
+
+def _counts(storage: str) -> Counter:
+    rows = Pool(storage).read("daily_metrics").to_pylist()
+    return Counter((r["run_id"], r["day"]) for r in rows)
+
+
+def _fleet(storage: str, robots: int, days: int, *extra: str) -> list[str]:
+    args = ["fleet", "--robots", str(robots), "--days", str(days), *extra, *CLI_TINY]
+    return [*args, "--storage", storage]
+
+
+def _expected(storage: str, robots: int, days: int) -> dict:
+    runs = fleet_runs({"storage": storage}, robots, ["replay"])
+    return {(r.run_id, d): 1 for r in runs for d in range(1, days + 1)}
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_fleet_runs_every_robot_day_once(fleet_storage):
+    from prefect.client.orchestration import get_client
+
+    from flows.cli import main
+
+    assert main([*_fleet(fleet_storage, 3, 2, "--workers", "2")]) == 0
+    want = _expected(fleet_storage, 3, 2)
+    assert dict(_counts(fleet_storage)) == want
+    assert {run for run, _ in want} == {"replay-s0", "robot-1-replay-s0", "robot-2-replay-s0"}
+    for r in Pool(fleet_storage).read("daily_metrics").to_pylist():
+        robot = "robot-0" if r["run_id"] == "replay-s0" else r["run_id"].rsplit("-", 2)[0]
+        assert r["room"] == home_for(robot, 0).room_for_day(r["day"])  # each robot's own home
+    frames = Pool(fleet_storage).read("frames").to_pylist()
+    assert Counter((f["run_id"], f["day"]) for f in frames) == {k: 14 for k in want}
+
+    with get_client(sync_client=True) as client:
+        runs = {f.name: f for f in client.read_flow_runs()}
+        keys = {a.key for a in client.read_artifacts()}
+    assert "fleet-3r-2d" in runs and runs["fleet-3r-2d"].state.is_completed()
+    for run, day in want:  # each day's flow ran on a Dask worker, against the same server
+        assert f"{run}-day-{day}" in runs
+        assert f"{run}-day-{day}-metrics" in keys and f"{run}-day-{day}-report" in keys
+    assert {"fleet-3r-2d-progress", "fleet-3r-2d-table-one"} <= keys
+
+    assert main([*_fleet(fleet_storage, 3, 2, "--workers", "2")]) == 0  # all done: nothing added
+    assert dict(_counts(fleet_storage)) == want
+
+
+def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("PREFECT_API_URL", None)  # the CLI's own temporary server, as a user's run has
+    cmd = [sys.executable, "-m", "flows.cli", *_fleet(fleet_storage, 2, 2, "--workers", "2")]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    metrics = Path(fleet_storage) / "pool" / "daily_metrics"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list(metrics.glob("*/day=*/part-0.parquet"))) >= 1:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
+    proc.send_signal(signal.SIGKILL)  # mid-fleet: some days done, others half-way
+    proc.wait()
+    proc.stdout.close()
+    done = _counts(fleet_storage)
+    assert 1 <= sum(done.values()) < 4 and max(done.values()) == 1
+    time.sleep(6)  # the reaper stops the killed command's Dask workers and server
+
+    again = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    want = _expected(fleet_storage, 2, 2)
+    assert dict(_counts(fleet_storage)) == want
+    frames = Pool(fleet_storage).read("frames").to_pylist()
+    assert Counter((f["run_id"], f["day"]) for f in frames) == {k: 14 for k in want}
+    assert len({f["frame_id"] for f in frames}) == len(frames)
+    assert f"{sum(want.values()) - sum(done.values())} day(s) ran" in again.stdout
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--robots", "0"], "argument --robots: must be >= 1, got 0"),
+        (["--robots", "2", "--workers", "0"], "argument --workers: must be >= 1, got 0"),
+        (["--robots", "2", "--dask-address", "localhost"], "is not a Dask scheduler address"),
+        (["--robots", "2", "--dask-address", "tcp://127.0.0.1:1"], "no Dask scheduler answers"),
+        (["--robots", "2", "--methods", "replya"], "unknown method(s) replya"),
+        (["--robots", "2", "--workers", "3", "--dask-address", "tcp://h:1"], "not allowed with"),
+    ],
+)
+def test_fleet_typos_are_one_line_and_exit_2(tmp_path, capsys, extra, message):
+    from flows.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["fleet", "--days", "2", *extra, "--storage", str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
