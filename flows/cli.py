@@ -137,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(its workers must reach PREFECT_API_URL and the storage)",
     )
     f.add_argument("--force", action="store_true", help="redo days that already finished")
+    f.add_argument(
+        "--day-flows",
+        action="store_true",
+        help="run each day as an operating-day flow with a task per step, as backfill does "
+        "(default: one task a day through the library, with the same artifacts and logs)",
+    )
     f.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     add_run_options(f, skip=(*PER_RUN, "robot_id"))
     f.set_defaults(func=cmd_fleet)

@@ -44,6 +44,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
             args.force,
             args.workers,
             args.dask_address,
+            args.day_flows,
         )
     _print_report(cfg.storage, not args.no_plots)
     where = args.dask_address or f"{args.workers} local Dask worker(s)"

@@ -12,7 +12,7 @@ from prefect.runtime import flow_run
 from vlmvac.artifacts import artifact_key
 from vlmvac.backends import build_backends
 from vlmvac.config import RunConfig
-from vlmvac.day import Day
+from vlmvac.day import Day, run_day
 from vlmvac.runs import next_day
 from vlmvac.student import ensure_base
 from vlmvac.teacher.base import TeacherUnavailable
@@ -111,10 +111,25 @@ def operating_day(config: RunConfigModel, day: int, restart: bool = False) -> di
     evaluate_holdout(d, trained)
     row = record_metrics(d, ing, counts, scores, trained)
     publish_day(cfg, row)
+    _log_day(cfg, row)
+    return row
+
+
+def plain_day(config: RunConfigModel, day: int, restart: bool = False) -> dict:
+    """One day through `vlmvac.day.run_day` inside the caller's task: the operating day's
+    artifacts and summary log line, without a flow and a task per step."""
+    cfg = run_config(config)
+    row = run_day(cfg, day, build_backends(cfg, api_key=_api_key(cfg)), restart=restart)
+    publish_day(cfg, row)
+    _log_day(cfg, row)
+    return row
+
+
+def _log_day(cfg: RunConfig, row: dict) -> None:
     get_run_logger().info(
         "%s day %d: F1 %.3f, %d/%d frames queried, %d trained, %.1f s training, %.0f J (%s)",
         cfg.run_id,
-        day,
+        row["day"],
         row["f1"] or 0.0,
         row["queries"],
         row["frames"],
@@ -123,7 +138,6 @@ def operating_day(config: RunConfigModel, day: int, restart: bool = False) -> di
         row["energy_j"],
         row["energy_source"],
     )
-    return row
 
 
 # Whether days draw their own progress bars (epochs, teacher queries); the CLI sets it on a TTY.

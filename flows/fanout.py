@@ -5,7 +5,11 @@ address every day runs in this process as before (no cluster is started). Otherw
 each chain is one `chain-day` task submitted through prefect-dask's `DaskTaskRunner`: to a
 `distributed.LocalCluster` of K worker processes (one thread each, torch on one thread) or to an
 existing scheduler at `dask_address`. Day d of a chain takes day d-1's outcome as an input, so
-Dask runs it only after that day, and never after a day that failed or was not done.
+Dask runs it only after that day, and never after a day that failed or was not done. Inside the
+task the day is an `operating-day` flow (a task per step: backfill) or, with day_flows=False, a
+plain `vlmvac.day.run_day` with the same artifacts and log line (fleet): on 2 cores the dozen
+task runs a day cost the temporary server more than the day's own work at small sizes
+(bench/fleet.py: 2 workers over 1, 1.1x with day flows, 1.6x without).
 
 How the workers reach Prefect. With no PREFECT_API_URL the flow talks to the temporary server
 Prefect started in this process, and its settings say `api.url = None`. prefect-dask ships the
@@ -42,10 +46,20 @@ from .artifacts import BackfillProgress
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
-def chain_day(config: dict, run_id: str, day: int, force: bool, previous: dict | None) -> dict:
+def chain_day(
+    config: dict,
+    run_id: str,
+    day: int,
+    force: bool,
+    previous: dict | None,
+    day_flows: bool = True,
+) -> dict:
     """Day `day` of one run: skipped when done, blocked after a day that is not, else run.
 
-    Returns {run_id, day, status: ran|failed|skipped|blocked, row (the metrics row, when run)}.
+    day_flows: the day is an `operating-day` flow (a task per step); else `vlmvac.day.run_day`
+    in this task, with the same artifacts and summary log line (a handful of API calls a day
+    instead of a dozen task runs). Returns {run_id, day, status: ran|failed|skipped|blocked,
+    row (the metrics row, when run)}.
     """
     cfg = RunConfig.from_dict(config)
     logger = get_run_logger()
@@ -55,9 +69,10 @@ def chain_day(config: dict, run_id: str, day: int, force: bool, previous: dict |
     if not force and day_done(cfg, day):
         logger.info("%s day %d already done, skipped (--force redoes it)", run_id, day)
         return {**out, "status": "skipped"}
-    from .day import operating_day
+    from .day import operating_day, plain_day
 
-    row = operating_day(cfg.to_dict(), day, restart=force and day == 1)
+    run = operating_day if day_flows else plain_day
+    row = run(cfg.to_dict(), day, restart=force and day == 1)
     if row.get("failed"):
         logger.warning(
             "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
@@ -120,6 +135,7 @@ def run_chains(
     progress: BackfillProgress,
     workers: int = 1,
     address: str | None = None,
+    day_flows: bool = True,
 ) -> list[dict]:
     """Days 1..days of every run, each run's days in order; the metrics rows of the days run.
 
@@ -131,13 +147,13 @@ def run_chains(
         for cfg in runs:
             prev = None
             for day in range(1, days + 1):
-                prev = chain_day(cfg.to_dict(), cfg.run_id, day, force, prev)
+                prev = chain_day(cfg.to_dict(), cfg.run_id, day, force, prev, day_flows)
                 if prev["status"] == "blocked":
                     break
                 progress.day_done(cfg.run_id, day, prev["row"])
                 rows += [prev["row"]] if prev["row"] else []
         return rows
-    return _run_on_dask(runs, days, force, progress, workers, address)
+    return _run_on_dask(runs, days, force, progress, workers, address, day_flows)
 
 
 def _run_on_dask(
@@ -147,6 +163,7 @@ def _run_on_dask(
     progress: BackfillProgress,
     workers: int,
     address: str | None,
+    day_flows: bool,
 ) -> list[dict]:
     from prefect.futures import as_completed
 
@@ -159,6 +176,7 @@ def _run_on_dask(
             cfg, prev = runs[i], None
             for day in range(1, days + 1):
                 params = dict(config=cfg.to_dict(), run_id=cfg.run_id, day=day, force=force)
+                params["day_flows"] = day_flows
                 prev = runner.submit(chain_day_task, parameters={**params, "previous": prev})
                 futures.append(prev)
                 where[prev] = (i, day)
@@ -175,7 +193,10 @@ def _run_on_dask(
             if out["status"] != "blocked":
                 progress.day_done(out["run_id"], out["day"], out["row"])
         if not address:  # our own workers exit next: send their last logs and events first
-            runner.client.run(_flush_prefect)
+            try:
+                runner.client.run(_flush_prefect)
+            except Exception as e:  # a worker lost now loses only its last log lines
+                logger.warning("Dask workers not flushed (%s: %s)", type(e).__name__, e)
     if errors:
         raise errors[0]
     return [outcomes[k]["row"] for k in sorted(outcomes) if outcomes[k]["row"] is not None]

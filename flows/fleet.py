@@ -37,12 +37,15 @@ def fleet(
     force: bool = False,
     workers: int = 2,
     dask_address: str | None = None,
+    day_flows: bool = False,
 ) -> list[dict]:
     """Days 1..days of every robot x method, each run's days once and in order, on Dask.
 
     Finished days are skipped (a killed fleet resumes where it stopped); a progress artifact
     counts robots x methods x days and the last artifact is the whole Table I. methods: replay
-    when not given.
+    when not given. day_flows: each day an `operating-day` flow with a task per step (as
+    backfill's); by default each day runs inside its `chain-day` task through the library, with
+    the same artifacts and log line, as a fleet's API traffic is what grows with its robots.
     """
     if robots < 1 or days < 1:
         raise ValueError(f"a fleet needs at least one robot and one day, got {robots}, {days}")
@@ -50,6 +53,6 @@ def fleet(
     runs = fleet_runs(config, robots, methods or list(FLEET_METHODS))
     ensure_base(runs[0], log=get_run_logger().info)  # the shared base, once, before fanning out
     progress = BackfillProgress(flow_run.name or "fleet", len(runs) * days)
-    rows = run_chains(runs, days, force, progress, workers, dask_address)
+    rows = run_chains(runs, days, force, progress, workers, dask_address, day_flows)
     progress.finish(runs[0])
     return rows

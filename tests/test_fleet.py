@@ -59,10 +59,12 @@ def test_fleet_runs_every_robot_day_once(fleet_storage):
 
     with get_client(sync_client=True) as client:
         runs = {f.name: f for f in client.read_flow_runs()}
+        tasks = {t.name: t for t in client.read_task_runs()}
         keys = {a.key for a in client.read_artifacts()}
     assert "fleet-3r-2d" in runs and runs["fleet-3r-2d"].state.is_completed()
-    for run, day in want:  # each day's flow ran on a Dask worker, against the same server
-        assert f"{run}-day-{day}" in runs
+    for run, day in want:  # each day's task ran on a Dask worker, against the same server
+        assert tasks[f"{run}-day-{day}"].state.is_completed()
+        assert tasks[f"{run}-day-{day}"].flow_run_id == runs["fleet-3r-2d"].id
         assert f"{run}-day-{day}-metrics" in keys and f"{run}-day-{day}-report" in keys
     assert {"fleet-3r-2d-progress", "fleet-3r-2d-table-one"} <= keys
 
