@@ -1,7 +1,7 @@
 """Fleet throughput on Dask: the same robots x days job on 1 and on 2 Dask workers; prints one
 JSON line with both wall times and the ratio (the issue's target: >= 1.6 on 2 cores).
 
-python bench/fleet.py                                  # 8 robots x 2 days, small days (~5 min)
+python bench/fleet.py                                  # 8 robots x 2 days of 120 frames (~3 min)
 python bench/fleet.py --frames-per-day 270 --epochs 6 --base pretrained --embedder minilm
 python bench/fleet.py --robots 4 --days 1 --frames-per-day 20 --epochs 1    # a quick look
 
@@ -29,8 +29,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=int, default=8)
     p.add_argument("--days", type=int, default=2)
-    p.add_argument("--frames-per-day", type=int, default=60)
-    p.add_argument("--epochs", type=int, default=2)
+    p.add_argument("--frames-per-day", type=int, default=120)
+    p.add_argument("--epochs", type=int, default=4)
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--embedder", default="tfidf")
     p.add_argument("--base", default="scratch", choices=("scratch", "pretrained"))

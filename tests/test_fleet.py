@@ -103,6 +103,44 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
     assert f"{sum(want.values()) - sum(done.values())} day(s) ran" in again.stdout
 
 
+def _dask_workers(parent: int) -> list[int]:
+    """The Dask worker processes a command started (spawned children of it)."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            ppid = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            spawned = "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and spawned:
+            found.append(int(pid))
+    return found
+
+
+def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(fleet_storage):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("PREFECT_API_URL", None)
+    cmd = [sys.executable, "-m", "flows.cli", *_fleet(fleet_storage, 2, 2, "--workers", "2")]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    frames = Path(fleet_storage) / "pool" / "frames"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if list(frames.glob("*/day=*/part-0.parquet")):  # a day half-way: frames, no metrics
+            break
+        time.sleep(0.05)
+    workers = _dask_workers(proc.pid)
+    assert proc.poll() is None and len(workers) == 2
+    os.kill(workers[0], signal.SIGKILL)
+    out = proc.communicate(timeout=600)[0].decode()
+    assert proc.returncode == 0, out[-3000:]
+    want = _expected(fleet_storage, 2, 2)
+    assert dict(_counts(fleet_storage)) == want
+    rows = Pool(fleet_storage).read("frames").to_pylist()
+    assert Counter((f["run_id"], f["day"]) for f in rows) == {k: 14 for k in want}
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
