@@ -294,6 +294,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     """vlmvac deploy: the nightly deployments of one or more robots on a Prefect work pool."""
     from vlmvac.config import DEFAULT_ROBOT
     from vlmvac.runs import RunConfigChanged
+    from vlmvac.runs import robot_ids as fleet_ids
 
     from .deploy import (
         NoServer,
@@ -303,7 +304,6 @@ def cmd_deploy(args: argparse.Namespace) -> int:
         ensure_work_pool,
         robot_configs,
     )
-    from .deploy import robot_ids as fleet_ids
     from .options import check_unchanged
     from .throttle import TEACHER_LIMIT, ensure_teacher_limit
 

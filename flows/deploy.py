@@ -35,11 +35,6 @@ class NoServer(Exception):
     """There is no Prefect server to deploy to: the message says how to get one."""
 
 
-def robot_ids(n: int) -> list[str]:
-    """The ids of a fleet of `n` robots: robot-0 ... robot-(n-1)."""
-    return [f"robot-{i}" for i in range(n)]
-
-
 def robot_configs(cfg: RunConfig, robots: list[str]) -> list[RunConfig]:
     """One run per robot, named as a run past robot-0 is (ROBOT-METHOD-sSEED)."""
     d = cfg.to_dict()

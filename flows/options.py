@@ -234,14 +234,6 @@ def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
 
 
-def positive(s: str) -> int:
-    """An integer >= 1."""
-    n = int(s)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
-
-
 def check_dask_address(address: str, timeout_s: float = 3.0) -> str | None:
     """Why `address` is not a reachable Dask scheduler (tcp://HOST:PORT), or None when it is."""
     import socket
