@@ -13,6 +13,7 @@ from tiny import TINY
 
 from vlmvac.pool import Pool
 from vlmvac.runs import fleet_runs
+from vlmvac.storage import location
 from vlmvac.world import home_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,10 +21,19 @@ CLI_TINY = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
 CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0", "--no-plots"]
 
 
-@pytest.fixture
-def fleet_storage(tmp_path) -> str:
-    """The fleet's storage root (a local folder; an s3:// URL drops in here)."""
+@pytest.fixture(params=["local", "s3"])
+def fleet_storage(request, tmp_path) -> str:
+    """The fleet's storage root: a local folder, or a fresh prefix on moto's S3 server."""
+    if request.param == "s3":
+        return request.getfixturevalue("s3_storage")
     return str(tmp_path / "fleet")
+
+
+def _parts(storage: str, table: str) -> list:
+    """The partition files of `table` under any storage root."""
+    return list(
+        (location(storage) / "pool" / table).glob("robot_id=*/run_id=*/day=*/part-0.parquet")
+    )
 
 
 def _counts(storage: str) -> Counter:
@@ -58,18 +68,39 @@ def test_fleet_runs_every_robot_day_once(fleet_storage):
     assert Counter((f["run_id"], f["day"]) for f in frames) == {k: 14 for k in want}
 
     with get_client(sync_client=True) as client:
-        runs = {f.name: f for f in client.read_flow_runs()}
-        tasks = {t.name: t for t in client.read_task_runs()}
+        fleets = [f for f in client.read_flow_runs() if f.name == "fleet-3r-2d"]
+        fleet = max(fleets, key=lambda f: f.created)  # this test's (the session shares a server)
+        tasks = {t.name: t for t in client.read_task_runs() if t.flow_run_id == fleet.id}
         keys = {a.key for a in client.read_artifacts()}
-    assert "fleet-3r-2d" in runs and runs["fleet-3r-2d"].state.is_completed()
+    assert fleet.state.is_completed()
     for run, day in want:  # each day's task ran on a Dask worker, against the same server
         assert tasks[f"{run}-day-{day}"].state.is_completed()
-        assert tasks[f"{run}-day-{day}"].flow_run_id == runs["fleet-3r-2d"].id
         assert f"{run}-day-{day}-metrics" in keys and f"{run}-day-{day}-report" in keys
     assert {"fleet-3r-2d-progress", "fleet-3r-2d-table-one"} <= keys
 
     assert main([*_fleet(fleet_storage, 3, 2, "--workers", "2")]) == 0  # all done: nothing added
     assert dict(_counts(fleet_storage)) == want
+
+
+def test_a_fleet_in_s3_writes_nothing_locally_and_sql_sees_every_robot_day(
+    s3_storage, tmp_path, monkeypatch, capsys
+):
+    from flows.cli import main
+
+    monkeypatch.chdir(tmp_path)  # where a stray ./storage would appear
+    argv = [*_fleet(s3_storage, 4, 2, "--workers", "2"), "--frames-per-day", "60"]
+    assert main(argv) == 0
+    want = _expected(s3_storage, 4, 2)
+    assert len(want) == 8 and dict(_counts(s3_storage)) == want
+    assert list(tmp_path.iterdir()) == []
+    capsys.readouterr()
+    sql = "SELECT robot_id, count(*) AS days FROM daily_metrics GROUP BY 1 ORDER BY 1"
+    assert main(["sql", sql, "--storage", s3_storage, "--format", "csv"]) == 0
+    out = capsys.readouterr().out.split()
+    assert out == ["robot_id,days"] + [f"robot-{r},2" for r in range(4)]
+    assert main(argv) == 0  # all done: nothing added
+    assert dict(_counts(s3_storage)) == want
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
@@ -79,10 +110,9 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
     proc = subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
-    metrics = Path(fleet_storage) / "pool" / "daily_metrics"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
-        if len(list(metrics.glob("*/day=*/part-0.parquet"))) >= 1:
+        if _parts(fleet_storage, "daily_metrics"):
             break
         time.sleep(0.2)
     assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
@@ -117,17 +147,17 @@ def _dask_workers(parent: int) -> list[int]:
     return found
 
 
-def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(fleet_storage):
+def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(tmp_path):
+    fleet_storage = str(tmp_path / "fleet")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("PREFECT_API_URL", None)
     cmd = [sys.executable, "-m", "flows.cli", *_fleet(fleet_storage, 2, 2, "--workers", "2")]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
-    frames = Path(fleet_storage) / "pool" / "frames"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
-        if list(frames.glob("*/day=*/part-0.parquet")):  # a day half-way: frames, no metrics
+        if _parts(fleet_storage, "frames"):  # a day half-way: frames, no metrics
             break
         time.sleep(0.05)
     workers = _dask_workers(proc.pid)
