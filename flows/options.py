@@ -123,9 +123,9 @@ def _runs(args: argparse.Namespace, cfg: RunConfig) -> list[RunConfig]:
     if getattr(args, "robots", None) is not None:
         from vlmvac.runs import fleet_runs
 
-        if not methods:
+        if methods is not None and not methods:
             args.parser.error("argument --methods: give at least one method")
-        return fleet_runs(cfg.to_dict(), args.robots, methods)
+        return fleet_runs(cfg.to_dict(), args.robots, methods or [cfg.method])
     if methods is None and seeds is None:
         return [cfg]
     if methods is not None and not methods:
