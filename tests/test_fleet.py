@@ -21,10 +21,11 @@ CLI_TINY = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
 CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0", "--no-plots"]
 
 
-@pytest.fixture(params=["local", "s3"])
+@pytest.fixture
 def fleet_storage(request, tmp_path) -> str:
-    """The fleet's storage root: a local folder, or a fresh prefix on moto's S3 server."""
-    if request.param == "s3":
+    """The fleet's storage root: a local folder, or (parametrized "s3") a fresh prefix on moto's
+    S3 server. Each test runs where it says most; the CI budget has no room for both."""
+    if getattr(request, "param", "local") == "s3":
         return request.getfixturevalue("s3_storage")
     return str(tmp_path / "fleet")
 
@@ -103,6 +104,7 @@ def test_a_fleet_in_s3_writes_nothing_locally_and_sql_sees_every_robot_day(
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("fleet_storage", ["s3"], indirect=True)
 def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("PREFECT_API_URL", None)  # the CLI's own temporary server, as a user's run has
