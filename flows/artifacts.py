@@ -40,6 +40,26 @@ def publish_day(cfg: RunConfig, row: dict) -> None:
         get_run_logger().warning("%s: artifacts not written (%s: %s)", title, type(e).__name__, e)
 
 
+def publish_html(cfg: RunConfig) -> str:
+    """Write the run's storage's HTML report to STORAGE/report/report.html and link it in a
+    markdown artifact (`RUN-html-report`); returns where the page is."""
+    from vlmvac.report_html import build_html
+    from vlmvac.storage import is_remote, write_bytes
+
+    out = cfg.storage / "report" / "report.html"
+    write_bytes(out, build_html(cfg.storage).encode("utf-8"))
+    where = link = str(out)
+    if not is_remote(out):  # a bucket's page is named by its URL; a file's gets a file: link
+        where, link = str(out.resolve()), out.resolve().as_uri()
+    create_markdown_artifact(
+        f"# {cfg.run_id}: HTML report\n\n[Table I, per-day table, plots, forgetting and tonight's "
+        f"buffer]({link}), one self-contained page.\n\n`{where}`\n",
+        key=artifact_key(cfg.run_id, "html-report"),
+        description=f"{cfg.run_id}: the HTML report after the latest night",
+    )
+    return where
+
+
 class BackfillProgress:
     """A progress artifact over runs x days, updated as days finish (thread-safe)."""
 

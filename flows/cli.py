@@ -282,6 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not start a Prefect server when PREFECT_API_URL is unset",
     )
+    s.add_argument(
+        "--html",
+        action="store_true",
+        help="after each night write STORAGE/report/report.html and link it in a markdown "
+        "artifact (RUN-html-report)",
+    )
     add_run_options(s, skip=("days",))
     s.set_defaults(func=cmd_serve)
 

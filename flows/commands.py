@@ -286,7 +286,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     """vlmvac serve: the nightly deployment on a cron schedule."""
     from .serve import serve_nightly
 
-    serve_nightly(args.config, args.name, args.cron, args.port, start_server=not args.no_server)
+    serve_nightly(
+        args.config,
+        args.name,
+        args.cron,
+        args.port,
+        start_server=not args.no_server,
+        html=args.html,
+    )
     return 0
 
 

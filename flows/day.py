@@ -17,7 +17,7 @@ from vlmvac.runs import next_day
 from vlmvac.student import ensure_base
 from vlmvac.teacher.base import TeacherUnavailable
 
-from .artifacts import BackfillProgress, publish_day
+from .artifacts import BackfillProgress, publish_day, publish_html
 from .fanout import run_chains, worker_threads
 from .params import RunConfigModel, config_dict, run_config
 from .throttle import TEACHER_LIMIT, teacher_throttle
@@ -185,10 +185,16 @@ def backfill(
 
 
 @flow(name="nightly", flow_run_name=_nightly_name)
-def nightly(config: RunConfigModel) -> dict:
-    """The next unfinished day of a run: what the nightly deployment executes."""
+def nightly(config: RunConfigModel, html: bool = False) -> dict:
+    """The next unfinished day of a run: what the nightly deployment executes.
+
+    html: also write STORAGE/report/report.html and link it in a markdown artifact.
+    """
     cfg = run_config(config)
-    return operating_day(cfg.to_dict(), next_day(cfg))
+    row = operating_day(cfg.to_dict(), next_day(cfg))
+    if html:
+        get_run_logger().info("HTML report: %s", publish_html(cfg))
+    return row
 
 
 if __name__ == "__main__":

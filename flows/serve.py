@@ -70,8 +70,11 @@ def start_prefect_server(port: int) -> subprocess.Popen:
     raise SystemExit("the Prefect server did not become healthy in 120 s")
 
 
-def serve_nightly(cfg: RunConfig, name: str, cron: str, port: int, start_server: bool) -> None:
-    """Serve `nightly` on `cron` for the run: each firing runs its next unfinished day."""
+def serve_nightly(
+    cfg: RunConfig, name: str, cron: str, port: int, start_server: bool, html: bool = False
+) -> None:
+    """Serve `nightly` on `cron` for the run: each firing runs its next unfinished day (and,
+    with html, links the HTML report in an artifact)."""
     server = None
     if not os.environ.get("PREFECT_API_URL"):
         if start_server:
@@ -92,7 +95,8 @@ def serve_nightly(cfg: RunConfig, name: str, cron: str, port: int, start_server:
         "each firing runs the run's next unfinished day. Ctrl-C to stop."
     )
     try:
-        nightly.serve(name=name, cron=cron, parameters={"config": cfg.to_dict()})
+        params = {"config": cfg.to_dict(), "html": html}
+        nightly.serve(name=name, cron=cron, parameters=params)
     finally:
         if server is not None:
             server.terminate()

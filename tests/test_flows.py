@@ -85,3 +85,19 @@ def test_day_of_vision_replay_on_the_students_features(tmp_path, capsys):
     assert "'run_id': 'vision-replay-s0'" in capsys.readouterr().out
     buf = Pool(tmp_path).read("buffer", "day = 1").to_pylist()
     assert buf and len({b["cluster"] for b in buf}) == 3  # on the base student's features
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
+    from prefect.client.orchestration import get_client
+
+    from flows.day import nightly
+
+    cfg = tiny_config(tmp_path, method="naive", holdout_frames=0)
+    row = nightly(cfg.to_dict(), html=True)
+    page = tmp_path / "report" / "report.html"
+    assert row["day"] == 1 and page.read_text().lstrip().lower().startswith("<!doctype html")
+    with get_client(sync_client=True) as client:
+        md = client.read_artifacts()
+    link = [a for a in md if a.key == "naive-s0-html-report"]
+    assert link and page.resolve().as_uri() in link[-1].data
