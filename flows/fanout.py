@@ -3,8 +3,9 @@
 `run_chains` is what `backfill --workers K` and `fleet` share. With one worker and no Dask
 address every day runs in this process as before (no cluster is started). Otherwise each day of
 each chain is one `chain-day` task submitted through prefect-dask's `DaskTaskRunner`: to a
-`distributed.LocalCluster` of K worker processes (one thread each, torch on one thread) or to an
-existing scheduler at `dask_address`. Day d of a chain takes day d-1's outcome as an input, so
+`distributed.LocalCluster` of K workers (one thread each, torch on one thread) or to an existing
+scheduler at `dask_address`. Plain days (fleet) get worker processes; day flows (backfill) get
+worker threads in this process, as their many task runs go through its one Prefect client. Day d of a chain takes day d-1's outcome as an input, so
 Dask runs it only after that day, and never after a day that failed or was not done. Inside the
 task the day is an `operating-day` flow (a task per step: backfill) or, with day_flows=False, a
 plain `vlmvac.day.run_day` with the same artifacts and log line (fleet): on 2 cores the dozen
@@ -94,8 +95,9 @@ chain_day_task = task(
 )
 
 
-def dask_runner(workers: int, address: str | None = None):
-    """prefect-dask's DaskTaskRunner: a LocalCluster of `workers` processes, or `address`."""
+def dask_runner(workers: int, address: str | None = None, processes: bool = True):
+    """prefect-dask's DaskTaskRunner: a LocalCluster of `workers` processes (or, processes=False,
+    worker threads in this process), or the cluster at `address`."""
     from prefect_dask import DaskTaskRunner
 
     if address:
@@ -103,11 +105,12 @@ def dask_runner(workers: int, address: str | None = None):
     cluster = dict(
         n_workers=workers,
         threads_per_worker=1,
-        processes=True,
+        processes=processes,
         dashboard_address=None,
         silence_logs=logging.ERROR,  # the cluster's own chatter; the progress display says enough
-        env={**WORKER_ENV},
     )
+    if processes:  # threads share this process's environment
+        cluster["env"] = {**WORKER_ENV}
     return DaskTaskRunner(cluster_kwargs=cluster)
 
 
@@ -171,7 +174,10 @@ def _run_on_dask(
     # Cumulative trains on everything each night, so its runs are the longest: start them first.
     order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
     futures, where = [], {}
-    with dask_runner(workers, address) as runner, worker_settings():
+    # Day flows (a dozen task runs a day) go through this process's own Prefect client from
+    # in-process worker threads: from worker processes they cost the server more than the
+    # day's work on 2 cores (the demo took 1.7x as long). Plain days need no such care.
+    with dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
         for i in order:
             cfg, prev = runs[i], None
             for day in range(1, days + 1):
@@ -192,7 +198,7 @@ def _run_on_dask(
             outcomes[i, day] = out
             if out["status"] != "blocked":
                 progress.day_done(out["run_id"], out["day"], out["row"])
-        if not address:  # our own workers exit next: send their last logs and events first
+        if not address and not day_flows:  # our worker processes exit next: flush them first
             try:
                 runner.client.run(_flush_prefect)
             except Exception as e:  # a worker lost now loses only its last log lines
