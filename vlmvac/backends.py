@@ -70,7 +70,9 @@ def _yolo_student() -> type[Student]:
 
 
 TEACHERS: dict[str, Callable[..., Teacher]] = {
-    "simulated": lambda cfg, api_key=None: SimulatedVLM(cfg.seed, cfg.teacher_error_rate),
+    "simulated": lambda cfg, api_key=None: SimulatedVLM(
+        cfg.seed, cfg.teacher_error_rate, cfg.world
+    ),
     "openai": _openai_teacher,
 }
 GROUNDERS: dict[str, Callable[[RunConfig], Grounder]] = {
@@ -171,7 +173,7 @@ def build_backends(
     make: dict[str, Callable[[], Any]] = {
         "pool": lambda: Pool(cfg.storage, robot_id=cfg.robot_id),
         "source": lambda: make_source(
-            cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size, cfg.robot_id
+            cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size, cfg.robot_id, cfg.world
         ),
         "student": lambda: STUDENTS[cfg.student](),
         "teacher": lambda: TEACHERS[cfg.teacher](cfg, api_key),

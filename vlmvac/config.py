@@ -18,6 +18,7 @@ from vlmvac.storage import StoragePath, location
 PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
+WORLDS = ("paper", "large")
 DEVICES = ("cpu", "cuda")
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 
@@ -61,6 +62,13 @@ class RunConfig:
         "frame source: world (the synthetic household), folder:PATH (image files; subfolders "
         "are days in name order), video:PATH[@K] (every K-th frame), rosbag:PATH[#TOPIC][@K] "
         "(a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
+    )
+    world: str = _opt(
+        "paper",
+        "synthetic world: paper (the paper's 3 rooms, 9-day cycle) or large (12 floors, 33 "
+        "categories, rooms recurring irregularly over 30 days with long gaps; runs are named "
+        "large-METHOD-sSEED)",
+        choices=WORLDS,
     )
     frames_per_day: int = _opt(270, "frames per virtual day (the paper: about 270)", ge=1)
     image_size: int = _opt(
@@ -246,6 +254,8 @@ class RunConfig:
         self.storage = location(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
+            if self.world != "paper":  # never the same run as the paper world's
+                self.run_id = f"{self.world}-{self.run_id}"
             if self.robot_id != DEFAULT_ROBOT:  # run ids stay unique across a fleet
                 self.run_id = f"{self.robot_id}-{self.run_id}"
         for f in fields(self):

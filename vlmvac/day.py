@@ -386,7 +386,7 @@ class Day:
         from vlmvac.metrics import evaluate as prf1
         from vlmvac.world import home_for, make_frames
 
-        home, out = home_for(cfg.robot_id, cfg.seed), []
+        home, out = home_for(cfg.robot_id, cfg.seed, cfg.world), []
         for room in dict.fromkeys(home.room_for_day(d) for d in range(1, self.day + 1)):
             tag, n = f"holdout-{room}", cfg.holdout_frames
             frames = make_frames(home.world_seed, room, n, cfg.image_size, tag=tag, home=home)

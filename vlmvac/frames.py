@@ -83,6 +83,7 @@ class WorldSource:
     spec: str = "world"
     has_truth: bool = True
     robot_id: str = "robot-0"  # whose home: robot-0's is the paper's
+    world: str = "paper"  # or "large" (`vlmvac.world.large`)
     usage = "world"
 
     @property
@@ -90,7 +91,7 @@ class WorldSource:
         """The robot's home (`vlmvac.world.home_for`)."""
         from vlmvac.world import home_for
 
-        return home_for(self.robot_id, self.seed)
+        return home_for(self.robot_id, self.seed, self.world)
 
     def load_day(self, day: int) -> DayFrames:
         from vlmvac.world import make_day
@@ -114,9 +115,10 @@ class WorldSource:
         frames_per_day: int | None,
         image_size: int,
         robot_id: str = "robot-0",
+        world: str = "paper",
     ):
         """`world` takes no argument."""
-        return cls(seed, frames_per_day, image_size, robot_id=robot_id)
+        return cls(seed, frames_per_day, image_size, robot_id=robot_id, world=world)
 
 
 @dataclass
@@ -250,6 +252,7 @@ def parse_source(
     frames_per_day: int | None = None,
     image_size: int = 128,
     robot_id: str = "robot-0",
+    world: str = "paper",
 ) -> FrameSource:
     """The source a spec names, without looking at the disk; FrameSourceError for a bad spec."""
     kind, _, arg = spec.partition(":")
@@ -262,7 +265,7 @@ def parse_source(
     if kind != "world" and not arg:
         raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
     if kind == "world":  # the only source with homes: real frames are the robot's own
-        return cls.from_arg(arg, seed, frames_per_day, image_size, robot_id)
+        return cls.from_arg(arg, seed, frames_per_day, image_size, robot_id, world)
     return cls.from_arg(arg, seed, frames_per_day, image_size)
 
 
@@ -272,11 +275,12 @@ def make_source(
     frames_per_day: int | None = None,
     image_size: int = 128,
     robot_id: str = "robot-0",
+    world: str = "paper",
 ) -> FrameSource:
     """A frame source from its spec: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`.
 
-    The world draws `robot_id`'s home (robot-0's is the paper's)."""
-    src = parse_source(spec, seed, frames_per_day, image_size, robot_id)
+    The world draws `robot_id`'s home (robot-0's is the paper's) in `world` (paper or large)."""
+    src = parse_source(spec, seed, frames_per_day, image_size, robot_id, world)
     if isinstance(src, FolderSource):
         src.check()  # a folder that is not there is an error now, not on the first day
     return src

@@ -30,6 +30,9 @@ class Label:
     floor: str
     boxes: np.ndarray = field(default_factory=empty_boxes)
     classes: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
+    # The item's size class in the large world (small/large; None: the paper's world, or NONE).
+    # Out of repr: the paper world's frame digests hash repr(truth) and must not change.
+    size: str | None = field(default=None, repr=False)
 
     def text(self) -> str:
         """The paper's one-line answer format: `item, action, count, floor`."""

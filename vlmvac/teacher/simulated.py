@@ -36,7 +36,77 @@ FLOOR_SYNONYMS: dict[str, tuple[str, ...]] = {
 ITEM_ACTION = {
     c: ("suck" if c in ("crumbs", "sprinkles", "NONE") else "avoid") for c in ITEM_SYNONYMS
 }
-_CANONICAL = {normalise_item(s): c for c, names in ITEM_SYNONYMS.items() for s in names}
+# The large world's (`--world large`): more names for the paper's items and floors, and names
+# for the new ones; a VLM names one thing many ways, and the clusters have to cope with it.
+LARGE_ITEM_SYNONYMS: dict[str, tuple[str, ...]] = {
+    **ITEM_SYNONYMS,
+    "crumbs": ("crumbs", "food crumbs", "bread crumbs", "crumb", "cookie crumbs"),
+    "pet feces": ("pet feces", "dog poop", "pet waste", "animal droppings"),
+    "ring": ("ring", "gold ring", "metal ring", "wedding ring"),
+    "socks": ("socks", "sock", "stocking"),
+    "lego": ("lego", "lego brick", "toy brick", "building block"),
+    "dust": ("dust", "dust bunnies", "lint", "dust balls"),
+    "hair": ("hair", "hairs", "strands of hair", "pet hair"),
+    "rice": ("rice", "rice grains", "grains of rice"),
+    "coffee grounds": ("coffee grounds", "ground coffee", "coffee"),
+    "glitter": ("glitter", "sparkles", "glitter flakes"),
+    "cereal": ("cereal", "cheerios", "oat rings", "breakfast cereal"),
+    "sand": ("sand", "grit", "dirt"),
+    "earring": ("earring", "stud earring", "hoop earring", "jewelry"),
+    "thumbtack": ("thumbtack", "push pin", "drawing pin", "tack"),
+    "pill": ("pill", "tablet", "capsule", "medicine"),
+    "safety pin": ("safety pin", "pin", "clasp pin"),
+    "glass bead": ("glass bead", "bead", "glass beads"),
+    "earbud": ("earbud", "earphone", "wireless earbud", "airpod"),
+    "shoe": ("shoe", "sneaker", "slipper", "shoes"),
+    "phone": ("phone", "smartphone", "cell phone", "mobile phone"),
+    "book": ("book", "notebook", "paperback"),
+    "liquid spill": ("liquid spill", "water spill", "puddle", "spilled liquid"),
+    "pet vomit": ("pet vomit", "cat vomit", "dog vomit", "pet sick"),
+    "glass shards": ("glass shards", "broken glass", "glass pieces"),
+    "towel": ("towel", "cloth", "rag", "dish towel"),
+    "toy ball": ("toy ball", "ball", "rubber ball", "bouncy ball"),
+}
+LARGE_FLOOR_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "gray carpet": ("gray carpet", "grey carpet", "gray rug", "charcoal carpet"),
+    "wooden floor": ("wooden floor", "hardwood", "wood floor", "oak floor"),
+    "zigzag carpet": ("zigzag carpet", "blue and orange chevron carpet", "patterned carpet"),
+    "beige carpet": ("beige carpet", "tan carpet", "cream carpet", "light carpet"),
+    "dark walnut": ("dark walnut", "dark wood floor", "dark hardwood", "walnut floor"),
+    "herringbone parquet": ("herringbone parquet", "parquet", "herringbone wood floor"),
+    "hexagon tiles": ("hexagon tiles", "hexagonal tiles", "white hex tile", "honeycomb tiles"),
+    "speckled linoleum": ("speckled linoleum", "linoleum", "vinyl floor", "speckled tile"),
+    "persian rug": ("persian rug", "oriental rug", "red patterned rug", "ornate rug"),
+    "polka dot rug": ("polka dot rug", "dotted rug", "spotty rug", "colorful dot carpet"),
+    "cork floor": ("cork floor", "cork", "cork tiles"),
+    "polished concrete": ("polished concrete", "concrete floor", "gray concrete", "cement floor"),
+}
+LARGE_ITEM_ACTION = {
+    c: ("suck" if c in ITEM_ACTION and ITEM_ACTION[c] == "suck" else "avoid")
+    for c in LARGE_ITEM_SYNONYMS
+}
+LARGE_ITEM_ACTION.update(
+    {c: "suck" for c in ("dust", "hair", "rice", "coffee grounds", "glitter", "cereal", "sand")}
+)
+_WORLDS = {
+    "paper": (ITEM_SYNONYMS, FLOOR_SYNONYMS, ITEM_ACTION),
+    "large": (LARGE_ITEM_SYNONYMS, LARGE_FLOOR_SYNONYMS, LARGE_ITEM_ACTION),
+}
+
+
+def _canonical_map(*synonyms: dict[str, tuple[str, ...]]) -> dict[str, str]:
+    """Every normalised name to its canonical item; a name may never mean two items."""
+    out: dict[str, str] = {}
+    for table in synonyms:
+        for c, names in table.items():
+            for s in names:
+                key = normalise_item(s)
+                if out.setdefault(key, c) != c:
+                    raise ValueError(f"{s!r} names both {out[key]!r} and {c!r}")
+    return out
+
+
+_CANONICAL = _canonical_map(ITEM_SYNONYMS, LARGE_ITEM_SYNONYMS)
 _NUMBER_WORDS = ("zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
 _GARBAGE = (
     "I'm sorry, I can't determine what is on the floor in this image.",
@@ -58,7 +128,7 @@ def canonical_item(name: str) -> str | None:
 def canonical_floor(description: str) -> str | None:
     """The world's floor for a description a VLM used, or None when unknown."""
     key = description.strip().lower()
-    return next((f for f, names in FLOOR_SYNONYMS.items() if key in names), None)
+    return next((f for f, names in LARGE_FLOOR_SYNONYMS.items() if key in names), None)
 
 
 def _rng(seed: int, *parts: str) -> random.Random:
@@ -101,14 +171,18 @@ class SimulatedVLM:
     model = "simulated-vlm"
     prompt_version = PROMPT_VERSION
 
-    def __init__(self, seed: int = 0, error_rate: float = 0.03):
+    def __init__(self, seed: int = 0, error_rate: float = 0.03, world: str = "paper"):
         if not 0.0 <= error_rate <= 0.8:
             raise ValueError(f"error_rate must be in [0, 0.8], got {error_rate}")
+        if world not in _WORLDS:
+            raise ValueError(f"unknown world {world!r}; choose from {', '.join(_WORLDS)}")
         self.seed = seed
         self.error_rate = error_rate
+        self.world = world
 
     def __repr__(self) -> str:
-        return f"SimulatedVLM(seed={self.seed}, error_rate={self.error_rate})"
+        extra = "" if self.world == "paper" else f", world={self.world!r}"
+        return f"SimulatedVLM(seed={self.seed}, error_rate={self.error_rate}{extra})"
 
     def ask(self, frame: Frame) -> TeacherReply:
         """One answer line for a world frame."""
@@ -120,6 +194,7 @@ class SimulatedVLM:
         """The raw text this simulated VLM sends for `frame`."""
         truth = _truth(frame, "the simulated teacher")
         rng = _rng(self.seed, "vlm", frame.frame_id)
+        items, floors, actions = _WORLDS[self.world]
         item, action, count = truth.item, truth.action, max(int(truth.count), 1)
         floor = truth.floor
         u = rng.random()
@@ -130,10 +205,10 @@ class SimulatedVLM:
             if action == "avoid" and rng.random() < 0.5:
                 count = count + 1 if count == 1 or rng.random() < 0.5 else count - 1
             else:
-                item = rng.choice([c for c in ITEM_SYNONYMS if c != item])
-                action = ITEM_ACTION[item]
-        said_item = rng.choice(ITEM_SYNONYMS.get(item, (item,)))
-        said_floor = rng.choice(FLOOR_SYNONYMS.get(floor, (floor,)))
+                item = rng.choice([c for c in items if c != item])
+                action = actions[item]
+        said_item = rng.choice(items.get(item, (item,)))
+        said_floor = rng.choice(floors.get(floor, (floor,)))
         return _styled(rng, said_item, action, count, said_floor)
 
 

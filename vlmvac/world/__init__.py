@@ -1,4 +1,5 @@
-"""The synthetic household world: procedural floors, the paper's 12 categories and its schedule."""
+"""The synthetic household world: procedural floors, the paper's 12 categories and its schedule
+(and the large world of `vlmvac.world.large`)."""
 
 from __future__ import annotations
 
@@ -74,11 +75,20 @@ def day_frame(
 _DAY_FRAME_ID = re.compile(r"w(?P<seed>\d+)-d(?P<day>\d+)-(?P<index>\d+)")
 
 
+def _render(home: Home | None):
+    """The renderer of `home`'s world."""
+    if home is not None and home.world == "large":
+        from vlmvac.world.large import render_large_frame
+
+        return render_large_frame
+    return render_frame
+
+
 def _day_frame(
     seed: int, day: int, index: int, category: str, image_size: int, home: Home | None
 ) -> Frame:
     room = room_for_day(day, home)
-    image, truth = render_frame(frame_rng(seed, day, index), room, category, image_size)
+    image, truth = _render(home)(frame_rng(seed, day, index), room, category, image_size)
     return Frame(f"w{seed}-d{day}-{index:04d}", image, day, room, truth)
 
 
@@ -92,10 +102,11 @@ def make_frames(
     home: Home | None = None,
 ) -> list[Frame]:
     """n frames of one room (day 0) in the schedule's proportions or over `categories` equally."""
-    if room not in ROOMS:
-        raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
-    frames = []
+    rooms = ROOMS if home is None or home.world == "paper" else tuple(dict(home.items))
+    if room not in rooms:
+        raise ValueError(f"unknown room {room!r}; choose from {', '.join(rooms)}")
+    render, frames = _render(home), []
     for i, category in enumerate(frames_plan(seed, room, n, categories, tag, home)):
-        image, truth = render_frame(tag_frame_rng(seed, tag, i), room, category, image_size)
+        image, truth = render(tag_frame_rng(seed, tag, i), room, category, image_size)
         frames.append(Frame(f"w{seed}-{tag}-{i:04d}", image, 0, room, truth))
     return frames

@@ -3,6 +3,7 @@
 robot-0 lives in the paper's home (the schedule of `vlmvac.world.schedule`, bit-identical frames);
 every other robot's home is drawn from its id: the floors in another order, and 4 of the 9
 room-specific categories of the catalogue per room (the 3 common ones are in every room).
+`world="large"` gives a home of the large world instead (`vlmvac.world.large`).
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ import numpy as np
 from vlmvac.config import DEFAULT_ROBOT
 from vlmvac.world.floors import ROOMS
 from vlmvac.world.items import CATEGORIES, COMMON
+from vlmvac.world.schedule import COMMON_FRAMES, SPECIFIC_FRAMES, SPREAD
 
 SPECIFIC_PER_ROOM = 4
+WORLDS = ("paper", "large")
 
 
 @dataclass(frozen=True)
@@ -28,15 +31,22 @@ class Home:
     world_seed: int
     floors: tuple[str, ...]
     items: tuple[tuple[str, tuple[str, ...]], ...]  # (room, its specific categories), hashable
+    world: str = "paper"
+    visits: tuple[str, ...] = ()  # the room of each day, repeated; empty: `floors` in turn
+    common: tuple[str, ...] = COMMON  # the categories of every room
+    frames: tuple[int, int, int] = (COMMON_FRAMES, SPECIFIC_FRAMES, SPREAD)  # per category a day
 
     def room_for_day(self, day: int) -> str:
-        """The room visited on (1-based) day `day`: the floors in this home's order, repeated."""
+        """The room visited on (1-based) day `day`: the floors in this home's order, repeated
+        (or the day's room of `visits`)."""
         if day < 1:
             raise ValueError(f"days are 1-based, got {day}")
+        if self.visits:
+            return self.visits[(day - 1) % len(self.visits)]
         return self.floors[(day - 1) % len(self.floors)]
 
     def room_items(self, room: str) -> tuple[str, ...]:
-        """The room's 4 specific categories."""
+        """The room's specific categories (4 in the paper's world)."""
         return dict(self.items)[room]
 
 
@@ -47,8 +57,15 @@ def paper_home(seed: int = 0) -> Home:
     return Home(DEFAULT_ROBOT, seed, ROOMS, tuple(ROOM_ITEMS.items()))
 
 
-def home_for(robot_id: str = DEFAULT_ROBOT, seed: int = 0) -> Home:
-    """The home of `robot_id` for world seed `seed` (robot-0: the paper's, seed unchanged)."""
+def home_for(robot_id: str = DEFAULT_ROBOT, seed: int = 0, world: str = "paper") -> Home:
+    """The home of `robot_id` for world seed `seed` (robot-0: the paper's, seed unchanged) in
+    `world` (paper or large)."""
+    if world == "large":
+        from vlmvac.world.large import large_home
+
+        return large_home(robot_id, seed)
+    if world != "paper":
+        raise ValueError(f"unknown world {world!r}; choose from {', '.join(WORLDS)}")
     if robot_id == DEFAULT_ROBOT:
         return paper_home(seed)
     key = zlib.crc32(robot_id.encode())

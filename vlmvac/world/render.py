@@ -79,13 +79,19 @@ def _draw_one(
     return None
 
 
-def _instances(rng: np.random.Generator, category: str, s: int) -> tuple[list[Sprite], list]:
+def _instances(
+    rng: np.random.Generator,
+    category: str,
+    s: int,
+    drawers: Mapping[str, Callable[[np.random.Generator, int], Sprite]] = DRAWERS,
+    full_frame: frozenset[str] = FULL_FRAME,
+) -> tuple[list[Sprite], list]:
     """Draw and place 1-3 non-overlapping instances of an avoid category; their boxes."""
     want = int(rng.integers(1, 4))
     sprites: list[Sprite] = []
     boxes: list[np.ndarray] = []
     for _ in range(want):
-        got = _draw_one(rng, category, s, boxes)
+        got = _draw_one(rng, category, s, boxes, drawers, full_frame)
         if got is not None:
             sprites.append(got[0])
             boxes.append(got[1])
@@ -147,22 +153,37 @@ def render_frame(
         raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
     if category not in DRAWERS:
         raise ValueError(f"unknown category {category!r}")
+    return render_scene(rng, floor_view, room, category, image_size, DRAWERS, ACTION, FULL_FRAME)
+
+
+def render_scene(
+    rng: np.random.Generator,
+    view: Callable[[np.random.Generator, str, int], np.ndarray],
+    room: str,
+    category: str,
+    image_size: int,
+    drawers: Mapping[str, Callable[[np.random.Generator, int], Sprite]],
+    actions: Mapping[str, str],
+    full_frame: frozenset[str],
+    size: str | None = None,
+) -> tuple[np.ndarray, Label]:
+    """A frame of `category` on the floor `view` cuts for `room`, drawn from a world's catalogue."""
     s = int(image_size)
     # Floor, light and camera draw a fixed number of values first, so the same rng state gives the
     # same scene whatever the category draws afterwards.
-    img = floor_view(rng, room, s)
+    img = view(rng, room, s)
     light = lighting(rng, s)
     cam = camera_params(rng, s)
     item_rng = rng
-    if ACTION[category] == "suck":
-        sprites = [DRAWERS[category](item_rng, s)]
+    if actions[category] == "suck":
+        sprites = [drawers[category](item_rng, s)]
         _composite(item_rng, img, sprites, flat=True)
         boxes, classes, count = full_frame_box(s, s), np.array([SUCK], np.int64), 1
     else:
-        sprites, found = _instances(item_rng, category, s)
+        sprites, found = _instances(item_rng, category, s, drawers, full_frame)
         _composite(item_rng, img, sprites, flat=False)
         boxes = np.clip(np.stack(found), 0, s).astype(np.float32)
         classes, count = np.full(len(found), AVOID, np.int64), len(found)
     img *= light
-    label = Label(category, ACTION[category], count, room, boxes, classes)
+    label = Label(category, actions[category], count, room, boxes, classes, size)
     return camera(cam, img), label

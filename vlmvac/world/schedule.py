@@ -40,8 +40,16 @@ def room_items(room: str, home: Home | None = None) -> tuple[str, ...]:
 
 
 def room_categories(room: str, home: Home | None = None) -> tuple[str, ...]:
-    """The 7 categories seen in a room: the 3 common ones, then its 4 specific ones."""
-    return COMMON + room_items(room, home)
+    """The categories seen in a room: the common ones, then its specific ones (3 + 4 in the
+    paper's world)."""
+    return (COMMON if home is None else home.common) + room_items(room, home)
+
+
+def _frames(home: Home | None) -> tuple[tuple[str, ...], int, int, int]:
+    """The common categories and the frames a day of each (common, specific, spread)."""
+    if home is None:
+        return COMMON, COMMON_FRAMES, SPECIFIC_FRAMES, SPREAD
+    return (home.common, *home.frames)
 
 
 def apportion(weights: dict[str, float], n: int) -> dict[str, int]:
@@ -65,14 +73,14 @@ def apportion(weights: dict[str, float], n: int) -> dict[str, int]:
 def day_counts(
     seed: int, day: int, frames_per_day: int | None = None, home: Home | None = None
 ) -> dict[str, int]:
-    """Frames per category for a day: 50 +- 5 common, 30 +- 5 specific, or scaled to frames_per_day."""
+    """Frames per category for a day: 50 +- 5 common, 30 +- 5 specific (the paper's; the large
+    world: 40 and 25), or scaled to frames_per_day."""
     rng = np.random.default_rng([seed, _DAY_PLAN, day])
     room = room_for_day(day, home)
-    counts = {
-        c: int(rng.integers(COMMON_FRAMES - SPREAD, COMMON_FRAMES + SPREAD + 1)) for c in COMMON
-    }
+    common, n_common, n_specific, spread = _frames(home)
+    counts = {c: int(rng.integers(n_common - spread, n_common + spread + 1)) for c in common}
     for c in room_items(room, home):
-        counts[c] = int(rng.integers(SPECIFIC_FRAMES - SPREAD, SPECIFIC_FRAMES + SPREAD + 1))
+        counts[c] = int(rng.integers(n_specific - spread, n_specific + spread + 1))
     if frames_per_day is not None:
         counts = apportion(counts, int(frames_per_day))
     return counts
@@ -106,8 +114,9 @@ def frames_plan(
 ) -> list[str]:
     """Categories for `make_frames`: the room's schedule proportions, or the given list equally."""
     if categories is None:
-        weights = {c: float(COMMON_FRAMES) for c in COMMON}
-        weights.update({c: float(SPECIFIC_FRAMES) for c in room_items(room, home)})
+        common, n_common, n_specific, _spread = _frames(home)
+        weights = {c: float(n_common) for c in common}
+        weights.update({c: float(n_specific) for c in room_items(room, home)})
     else:
         weights = {c: 1.0 for c in categories}
     rng = np.random.default_rng([seed, _TAG_PLAN, tag_key(tag)])
