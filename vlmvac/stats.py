@@ -1,0 +1,177 @@
+"""Statistics across seeds and within runs: paired differences of two methods with a t interval,
+and F1 per item size class and per floor from the stored predictions of the `frames` table."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vlmvac.metrics import PRF1, match
+from vlmvac.storage import StoragePath
+from vlmvac.types import Detections, Label
+
+# Two-sided 95% t quantiles t(0.975, df) for df 1..30, used when scipy is not installed.
+T975 = (
+    12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004, 2.262157,
+    2.228139, 2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905, 2.109816, 2.100922,
+    2.093024, 2.085963, 2.079614, 2.073873, 2.068658, 2.063899, 2.059539, 2.055529, 2.051831,
+    2.048407, 2.045230, 2.042272,
+)  # fmt: skip
+_Z975 = 1.959964  # beyond df 30 the table's last step is below 0.1%; the normal limit is close
+
+
+def t_quantile(df: int, level: float = 0.95, use_scipy: bool = True) -> float:
+    """The two-sided `level` t quantile for df degrees of freedom (scipy, else the 95% table)."""
+    if df < 1:
+        raise ValueError(f"df must be >= 1, got {df}")
+    if use_scipy:
+        try:
+            from scipy.stats import t
+        except ImportError:
+            pass
+        else:
+            return float(t.ppf(0.5 + level / 2, df))
+    if not math.isclose(level, 0.95):
+        raise ValueError("without scipy only the 95% level is tabled")
+    return T975[df - 1] if df <= len(T975) else _Z975
+
+
+@dataclass(frozen=True)
+class Paired:
+    """Mean of A - B over paired seeds, its 95% (or `level`) paired-t interval and the seeds."""
+
+    diff: float
+    lo: float | None  # None with a single seed: no interval
+    hi: float | None
+    n: int
+    level: float = 0.95
+
+    @property
+    def half(self) -> float | None:
+        """Half the interval's width (the ± of `words`)."""
+        return None if self.hi is None else (self.hi - self.lo) / 2
+
+    def words(self, a: str, b: str) -> str:
+        """The comparison in a sentence: "replay beats random by 0.040 ± 0.020 (...)"."""
+        seeds = f"{self.n} seed{'s' if self.n != 1 else ''}"
+        if self.lo is None:
+            return f"{a} - {b} = {self.diff:+.3f} on {seeds} (no interval from one seed)"
+        ci = f"{self.level:.0%} interval {self.lo:+.3f} to {self.hi:+.3f}, {seeds}"
+        if self.lo > 0:
+            return f"{a} beats {b} by {self.diff:.3f} ± {self.half:.3f} ({ci})"
+        if self.hi < 0:
+            return f"{b} beats {a} by {-self.diff:.3f} ± {self.half:.3f} ({ci})"
+        return f"{a} and {b} tie: {a} - {b} = {self.diff:+.3f} ± {self.half:.3f} ({ci})"
+
+    def as_json(self) -> dict:
+        """{"diff", "lo", "hi", "n"} for the `--format json` line."""
+        return {"diff": self.diff, "lo": self.lo, "hi": self.hi, "n": self.n}
+
+
+def paired_difference(
+    a: Mapping[int, float], b: Mapping[int, float], level: float = 0.95, use_scipy: bool = True
+) -> Paired:
+    """A - B over the seeds both have a value for: the mean difference and its paired-t interval."""
+    seeds = sorted(
+        s for s in set(a) & set(b) if _finite(a[s]) and _finite(b[s])
+    )  # a seed missing on either side has no pair
+    if not seeds:
+        raise ValueError("no seed has a value for both methods")
+    d = np.asarray([a[s] - b[s] for s in seeds], np.float64)
+    mean = float(d.mean())
+    if len(d) < 2:
+        return Paired(mean, None, None, 1, level)
+    half = t_quantile(len(d) - 1, level, use_scipy) * float(d.std(ddof=1)) / math.sqrt(len(d))
+    return Paired(mean, mean - half, mean + half, len(d), level)
+
+
+def _finite(v) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v))
+
+
+# ---- F1 per group of frames, from the stored predictions ----
+
+_DAY_OF_ID = re.compile(r"-d(\d+)-\d+$")
+
+
+def detections_of(row: Mapping) -> Detections:
+    """A frames-table row's stored detections (`pred_*`) as Detections."""
+    boxes = np.asarray(row.get("pred_boxes") or [], np.float32).reshape(-1, 4)
+    scores = np.asarray(row.get("pred_scores") or [], np.float32)
+    classes = np.asarray(row.get("pred_classes") or [], np.int64)
+    return Detections(boxes, scores, classes)
+
+
+def scored_rows(rows: Sequence[Mapping], truth: Callable[[str, int], Label | None]) -> list:
+    """(truth, detections) of each frame a day scored: its new, readable frames with truth.
+
+    As the day's `f1`: frames carried over from yesterday's deferred queue are left out.
+    `truth(frame_id, day)` gives a frame's ground truth (None: none).
+    """
+    out = []
+    for r in rows:
+        m = _DAY_OF_ID.search(r["frame_id"])
+        if r.get("image_sha") is None or (m is not None and int(m[1]) != r["day"]):
+            continue
+        lab = truth(r["frame_id"], r["day"])
+        if lab is not None:
+            out.append((lab, detections_of(r)))
+    return out
+
+
+def f1_by(
+    scored: Sequence[tuple[Label, Detections]],
+    key: Callable[[Label], str | None],
+    conf: float = 0.9,
+    iou: float = 0.5,
+) -> dict[str, PRF1]:
+    """Micro P/R/F1 vs truth per group (`key` of a frame's truth; None: in no group)."""
+    counts: dict[str, list[int]] = {}
+    for lab, dets in scored:
+        g = key(lab)
+        if g is None:
+            continue
+        tp, fp, fn = match(dets, lab.boxes, lab.classes, conf, iou)
+        c = counts.setdefault(g, [0, 0, 0])
+        c[0], c[1], c[2] = c[0] + tp, c[1] + fp, c[2] + fn
+    return {g: PRF1.from_counts(*c) for g, c in sorted(counts.items())}
+
+
+def by_size(scored: Sequence[tuple[Label, Detections]], conf: float = 0.9) -> dict[str, PRF1]:
+    """F1 per item size class (small, large); clean-floor (NONE) frames have no size."""
+    return f1_by(scored, lambda lab: lab.size, conf)
+
+
+def by_floor(scored: Sequence[tuple[Label, Detections]], conf: float = 0.9) -> dict[str, PRF1]:
+    """F1 per floor type."""
+    return f1_by(scored, lambda lab: lab.floor, conf)
+
+
+def run_scored(
+    storage: StoragePath | str, run_id: str, days: tuple[int, int] | None = None
+) -> list[tuple[Label, Detections]]:
+    """A world run's scored frames (truth, stored detections) on days in [lo, hi] (None: all)."""
+    from vlmvac.frames import WorldSource
+    from vlmvac.pool import Pool
+    from vlmvac.runs import run_config
+
+    cfg = run_config(storage, run_id)
+    if cfg.source != "world":
+        raise ValueError(f"run {run_id!r} has no ground truth (source {cfg.source!r})")
+    rows = Pool(cfg.storage, robot_id=cfg.robot_id).read("frames", "run_id = ?", [run_id])
+    rows = [r for r in rows.to_pylist() if days is None or days[0] <= r["day"] <= days[1]]
+    src = WorldSource(
+        cfg.seed, cfg.frames_per_day, cfg.image_size, robot_id=cfg.robot_id, world=cfg.world
+    )
+    truths: dict[int, dict[str, Label]] = {}
+
+    def truth(frame_id: str, day: int) -> Label | None:
+        if day not in truths:  # one rendering of the day for all its frames
+            truths[day] = {f.frame_id: f.truth for f in src.load_day(day).frames}
+        return truths[day].get(frame_id)
+
+    return scored_rows(rows, truth)
