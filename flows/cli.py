@@ -86,6 +86,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_runs(rp, "0,1,2")
     rp.add_argument(
+        "--methods",
+        type=method_list,
+        default=list(PAPER_METHODS),
+        help=f"comma-separated; {field_help('method')} (default: {','.join(PAPER_METHODS)})",
+    )
+    rp.add_argument(
+        "--buffer-sizes",
+        type=lambda s: [positive(x) for x in csv_list(s)],
+        default=None,
+        help="comma-separated buffer sizes, a sweep: the buffered methods run at each (runs "
+        "named ...-bSIZE past --buffer-size); Table I is --buffer-size's (default: it alone)",
+    )
+    rp.add_argument(
         "--format",
         choices=("table", "json"),
         default="table",

@@ -103,32 +103,68 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return cmd_backfill(args)
 
 
+# Methods whose training set does not depend on the buffer size: a sweep runs them once.
+UNBUFFERED = ("naive", "cumulative")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    """vlmvac reproduce: the paper's experiment, Table I beside the paper's numbers."""
+    """vlmvac reproduce: the paper's experiment, Table I beside the paper's numbers (in the
+    large world also the paired comparison, F1 per size and floor, and a buffer-size sweep)."""
     import json
 
     from vlmvac import report
 
-    from .day import backfill
+    from .day import backfill, sweep_run
 
-    cfg, methods = args.config, list(PAPER_METHODS)
+    cfg, methods = args.config, list(args.methods)
+    sizes = args.buffer_sizes or [cfg.buffer_size]
+    main_size = cfg.buffer_size if cfg.buffer_size in sizes else sizes[0]
+    base = {**cfg.to_dict(), "buffer_size": main_size}
+    sweep = {b: [m for m in methods if m not in UNBUFFERED] for b in sizes if b != main_size}
     if args.format == "table":
         print(
-            f"vlmvac reproduce: the paper's protocol, {', '.join(methods)} x seeds "
-            f"{', '.join(map(str, args.seeds))}, {cfg.days} days, {cfg.epochs} epochs a night for "
-            f"every method, student {cfg.student} on {cfg.device}; storage {cfg.storage}"
+            f"vlmvac reproduce: the paper's protocol in the {cfg.world} world, "
+            f"{', '.join(methods)} x seeds {', '.join(map(str, args.seeds))}, {cfg.days} days, "
+            f"{cfg.epochs} epochs a night for every method, buffer {main_size}"
+            + (f" (sweep: {', '.join(map(str, sizes))})" if sweep else "")
+            + f", student {cfg.student} on {cfg.device}; storage {cfg.storage}"
         )
     t0 = time.perf_counter()
-    with runs_progress(len(methods) * len(args.seeds) * cfg.days, getattr(args, "progress", False)):
-        ran = backfill(cfg.to_dict(), cfg.days, methods, args.seeds, args.force, args.workers)
-    rows = [r for r in report.load_metrics(cfg.storage) if r["seed"] in args.seeds]
-    rows = [r for r in rows if r["method"] in methods]
-    summary = report.summarize(rows, holdout=report.load_holdout(cfg.storage))
+    total = (len(methods) + sum(map(len, sweep.values()))) * len(args.seeds) * cfg.days
+    with runs_progress(total, getattr(args, "progress", False)):
+        ran = backfill(base, cfg.days, methods, args.seeds, args.force, args.workers)
+        for b, ms in sweep.items():
+            c = {**base, "buffer_size": b}
+            ran += backfill(c, cfg.days, ms, args.seeds, args.force, args.workers, f"-b{b}")
+    runs = [sweep_run(base, m, s) for s in args.seeds for m in methods]
+    ids = {r.run_id for r in runs}
+    rows = [r for r in report.load_metrics(cfg.storage) if r["run_id"] in ids]
+    # The paper's Table I averages days 4-9; the large world's, days 4 to the last.
+    days = (4, 9) if cfg.world == "paper" else (min(4, cfg.days), cfg.days)
+    summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
+    extra = {}
+    if cfg.world != "paper":
+        from vlmvac.stats import compare, seed_means
+
+        extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": main_size}
+        extra.update(compare(cfg.storage, runs, days))
+        by_buffer = {str(main_size): {m: seed_means(rows, m, days) for m in methods}}
+        every = report.load_metrics(cfg.storage)
+        for b, ms in sweep.items():
+            ids_b = {sweep_run(base, m, s, f"-b{b}").run_id for s in args.seeds for m in ms}
+            rows_b = [r for r in every if r["run_id"] in ids_b]
+            by_buffer[str(b)] = {m: seed_means(rows_b, m, days) for m in ms}
+        extra["buffer_sizes"] = {
+            b: {m: float(sum(v.values()) / len(v)) if v else None for m, v in per.items()}
+            for b, per in by_buffer.items()
+        }
     if args.format == "json":
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
-        print(json.dumps(report.summary_json(summary, args.seeds)))
+        print(json.dumps({**report.summary_json(summary, args.seeds), **extra}))
         return _not_done(ran)
     _print_report(cfg.storage, not args.no_plots)
+    for p in extra.get("paired", {}).values():
+        print(p["words"])
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return _not_done(ran)
 

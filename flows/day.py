@@ -5,6 +5,8 @@ python -m flows.day   # runs day 1 of the default replay run under ./storage
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.runtime import flow_run
@@ -162,19 +164,18 @@ def backfill(
     seeds: list[int],
     force: bool = False,
     workers: int = 1,
+    run_suffix: str = "",
 ) -> list[dict]:
     """Run virtual days 1..days in order for every method and seed; finished days are skipped.
+
+    `run_suffix` is appended to each run's default id (a buffer-size sweep's `-b100`).
 
     With workers > 1 the runs go side by side on a Dask LocalCluster of that many worker
     processes, through prefect-dask (one torch thread each: on a small CPU one bf16 training
     thread per core is the fastest layout); see `flows.fanout`. workers=1 runs in this process.
     """
     config = worker_threads(config_dict(config), workers, None)
-    runs = [
-        RunConfig.from_dict({**config, "method": m, "seed": s, "run_id": ""})
-        for s in seeds
-        for m in methods
-    ]
+    runs = [sweep_run(config, m, s, run_suffix) for s in seeds for m in methods]
     if runs:  # every run starts from the same pretrained base: build it once, before fanning out
         ensure_base(runs[0], log=get_run_logger().info)
     progress = BackfillProgress(flow_run.name or "backfill", len(runs) * days)
@@ -182,6 +183,12 @@ def backfill(
     if runs:
         progress.finish(runs[0])
     return rows
+
+
+def sweep_run(config: dict, method: str, seed: int, run_suffix: str = "") -> RunConfig:
+    """The run of `method` and `seed` under `config`, its default id followed by `run_suffix`."""
+    cfg = RunConfig.from_dict({**config, "method": method, "seed": seed, "run_id": ""})
+    return replace(cfg, run_id=cfg.run_id + run_suffix) if run_suffix else cfg
 
 
 @flow(name="nightly", flow_run_name=_nightly_name)

@@ -70,7 +70,10 @@ def config_from(args: argparse.Namespace) -> RunConfig:
     if getattr(args, "protocol", None):
         # demo/reproduce runs go to STORAGE/NAME; the pretrained base is shared at STORAGE/base
         d["base_dir"] = d["base_dir"] or str(args.storage / "base")
-        d["storage"] = args.storage / args.protocol
+        world = d.get("world", "paper")
+        d["storage"] = args.storage / (
+            args.protocol if world == "paper" else f"{args.protocol}-{world}"
+        )
     return RunConfig.from_dict(d)
 
 

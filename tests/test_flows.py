@@ -74,6 +74,42 @@ def test_reproduce_prints_table_one_as_json(tmp_path, capsys):
 
 
 @pytest.mark.usefixtures("prefect_harness")
+def test_reproduce_in_the_large_world_pairs_methods_and_sweeps_buffers(tmp_path, capsys):
+    import json
+
+    from flows.cli import main
+
+    tiny = ["--frames-per-day", "10", "--image-size", "64", "--epochs", "1", "--threads", "1"]
+    tiny += ["--embedder", "tfidf", "--holdout-frames", "0", "--energy-idle-s", "0"]
+    tiny += ["--base", "scratch", "--no-plots", "--world", "large", "--buffer-size", "8"]
+    args = ["reproduce", "--days", "1", "--seeds", "0,1", "--workers", "1", "--format", "json"]
+    args += ["--methods", "replay,naive", "--buffer-sizes", "4,8"]
+    assert main([*args, *tiny, "--storage", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["world"] == "large" and out["eval_days"] == [1, 1] and out["buffer_size"] == 8
+    assert set(out["methods"]) == {"replay", "naive"} and set(out["paired"]) == {"naive"}
+    for p in out["paired"].values():
+        assert p["n"] == 2 and p["lo"] <= p["diff"] <= p["hi"] and "replay" in p["words"]
+    assert set(out["by_size"]) <= {"small", "large"} and out["by_size"]
+    assert all(set(v) == {"replay", "naive"} for v in out["by_size"].values())
+    assert len(out["by_floor"]) >= 1
+    # the sweep reruns only the buffered methods, under their own run ids
+    assert out["buffer_sizes"].keys() == {"8", "4"} and out["buffer_sizes"]["4"].keys() == {
+        "replay"
+    }
+    metrics = Pool(tmp_path / "reproduce-large").read("daily_metrics").to_pylist()
+    assert {r["run_id"] for r in metrics} == {
+        f"large-{m}-s{s}{b}"
+        for s in (0, 1)
+        for m, b in [("replay", ""), ("naive", ""), ("replay", "-b4")]
+    }
+    from vlmvac.runs import run_config
+
+    assert run_config(tmp_path / "reproduce-large", "large-replay-s1-b4").buffer_size == 4
+    assert run_config(tmp_path / "reproduce-large", "large-replay-s1").buffer_size == 8
+
+
+@pytest.mark.usefixtures("prefect_harness")
 def test_day_of_vision_replay_on_the_students_features(tmp_path, capsys):
     from flows.cli import main
 

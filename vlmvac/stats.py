@@ -152,9 +152,15 @@ def by_floor(scored: Sequence[tuple[Label, Detections]], conf: float = 0.9) -> d
 
 
 def run_scored(
-    storage: StoragePath | str, run_id: str, days: tuple[int, int] | None = None
+    storage: StoragePath | str,
+    run_id: str,
+    days: tuple[int, int] | None = None,
+    cache: dict | None = None,
 ) -> list[tuple[Label, Detections]]:
-    """A world run's scored frames (truth, stored detections) on days in [lo, hi] (None: all)."""
+    """A world run's scored frames (truth, stored detections) on days in [lo, hi] (None: all).
+
+    `cache` keeps each rendered day's truth for the next run of the same world (every method of
+    a seed sees the same frames)."""
     from vlmvac.frames import WorldSource
     from vlmvac.pool import Pool
     from vlmvac.runs import run_config
@@ -167,11 +173,62 @@ def run_scored(
     src = WorldSource(
         cfg.seed, cfg.frames_per_day, cfg.image_size, robot_id=cfg.robot_id, world=cfg.world
     )
-    truths: dict[int, dict[str, Label]] = {}
+    truths = {} if cache is None else cache
+    world = (cfg.world, cfg.robot_id, cfg.seed, cfg.frames_per_day, cfg.image_size)
 
     def truth(frame_id: str, day: int) -> Label | None:
-        if day not in truths:  # one rendering of the day for all its frames
-            truths[day] = {f.frame_id: f.truth for f in src.load_day(day).frames}
-        return truths[day].get(frame_id)
+        if (*world, day) not in truths:  # one rendering of the day for all its frames
+            truths[(*world, day)] = {f.frame_id: f.truth for f in src.load_day(day).frames}
+        return truths[(*world, day)].get(frame_id)
 
     return scored_rows(rows, truth)
+
+
+# ---- a comparison of methods across seeds ----
+
+
+def seed_means(
+    rows: Sequence[Mapping], method: str, days: tuple[int, int], key: str = "f1"
+) -> dict[int, float]:
+    """Per seed, the mean of `key` over a method's daily_metrics rows on days in [lo, hi]."""
+    out: dict[int, list[float]] = {}
+    for r in rows:
+        if r["method"] == method and days[0] <= r["day"] <= days[1] and _finite(r.get(key)):
+            out.setdefault(r["seed"], []).append(float(r[key]))
+    return {s: float(np.mean(v)) for s, v in sorted(out.items())}
+
+
+def compare(
+    storage: StoragePath | str,
+    runs: Sequence,
+    days: tuple[int, int],
+    reference: str = "replay",
+) -> dict:
+    """`paired` (reference - each other method, over seeds), `by_size` and `by_floor` (F1 per
+    group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed)."""
+    from vlmvac.report import load_metrics
+
+    ids = {c.run_id for c in runs}
+    rows = [r for r in load_metrics(storage) if r["run_id"] in ids]
+    methods = list(dict.fromkeys(c.method for c in runs))
+    per = {m: seed_means(rows, m, days) for m in methods}
+    paired = {}
+    if reference in per and per[reference]:
+        for m in methods:
+            if m != reference and set(per[m]) & set(per[reference]):
+                p = paired_difference(per[reference], per[m])
+                paired[m] = {**p.as_json(), "words": p.words(reference, m)}
+    sizes: dict[str, dict[str, list[float]]] = {}
+    floors: dict[str, dict[str, list[float]]] = {}
+    cache: dict = {}
+    for c in runs:
+        scored = run_scored(storage, c.run_id, days, cache)
+        for table, groups in ((sizes, by_size(scored, c.gate_threshold)),
+                              (floors, by_floor(scored, c.gate_threshold))):  # fmt: skip
+            for g, m in groups.items():
+                table.setdefault(g, {}).setdefault(c.method, []).append(m.f1)
+
+    def means(table: dict) -> dict:
+        return {g: {m: float(np.mean(v)) for m, v in t.items()} for g, t in sorted(table.items())}
+
+    return {"paired": paired, "by_size": means(sizes), "by_floor": means(floors)}
