@@ -75,3 +75,15 @@ def test_balanced_takes_equal_share_per_teacher_named_group():
 def test_vision_replay_clusters_image_features():
     s = make_strategy("vision-replay", 60, 6)
     assert s.features == "image" and make_strategy("replay").features == "language"
+
+
+def test_balanced_sample_never_outgrows_the_buffer_with_more_groups_than_slots():
+    import numpy as np
+
+    from vlmvac.replay import balanced_sample
+
+    groups = np.repeat(np.arange(50), 3)  # 50 groups of 3, a buffer of 20
+    index = balanced_sample(groups, 20, seed=0)
+    assert len(index) == 20 and len(set(groups[index])) == 20
+    small = balanced_sample(np.repeat(np.arange(5), 10), 20, seed=0)  # 5 groups: 4 each
+    assert len(small) == 20 and np.bincount(np.repeat(np.arange(5), 10)[small]).tolist() == [4] * 5

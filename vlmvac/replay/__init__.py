@@ -73,9 +73,13 @@ def kmeans_labels(x: np.ndarray, n_clusters: int, seed: int) -> np.ndarray:
 
 
 def balanced_sample(groups: np.ndarray, buffer_size: int, seed: int) -> np.ndarray:
-    """Take buffer_size // n_groups indices at random from each group (all of a smaller group)."""
+    """Take buffer_size // n_groups indices at random from each group (all of a smaller group);
+    past buffer_size groups, one index from each of buffer_size groups drawn at random, so the
+    buffer never outgrows its size (the large world's teacher names ~1,000 item-floor pairs)."""
     rng = np.random.default_rng(seed)
     ids = np.unique(groups)
+    if len(ids) > buffer_size:
+        ids = np.sort(rng.choice(ids, size=buffer_size, replace=False))
     per = max(1, buffer_size // max(1, len(ids)))
     picked = [
         rng.choice(members, size=min(per, len(members)), replace=False)
