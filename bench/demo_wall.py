@@ -54,6 +54,20 @@ def cli(tree: Path, args: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+def _pretrain_options(extra: list[str]) -> list[str]:
+    """The demo options `vlmvac pretrain` takes too (not --workers N)."""
+    out, skip = [], False
+    for arg in extra:
+        if skip or arg.startswith("--workers="):
+            skip = False
+            continue
+        if arg == "--workers":
+            skip = True
+            continue
+        out.append(arg)
+    return out
+
+
 def main() -> None:
     """Time the demo both ways and print the ratio after/before."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -69,7 +83,7 @@ def main() -> None:
     }
     for side, tree in trees.items():  # the bases, untimed
         base = ["--storage", str(tmp / side), "--base-dir", str(tmp / side / "b")]
-        cli(tree, ["pretrain", *base, *extra])
+        cli(tree, ["pretrain", *base, *_pretrain_options(extra)])
     times: dict[str, list[float]] = {"before": [], "after": []}
     for n in range(a.reps):
         for side in ("before", "after") if n % 2 == 0 else ("after", "before"):
