@@ -83,12 +83,17 @@ def prefect_server(tmp_path_factory):
             pytest.fail("prefect server not healthy in 180 s")
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
         log.close()
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 30) -> None:
+    """SIGTERM a test's server or worker, SIGKILL it if it outlives timeout_s."""
+    proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
 
 
 @pytest.fixture(autouse=True)

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port, prefect_api
+from conftest import free_port, prefect_api, stop_process
 
 from flows.cli import main
 
@@ -77,11 +77,7 @@ def worker(prefect_server, tmp_path):
         yield start, tmp_path / "worker.log"
     finally:
         for proc in procs:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_process(proc)
         log.close()
 
 
