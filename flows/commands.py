@@ -83,9 +83,10 @@ def _print_report(storage, plots: bool) -> None:
     if not rows:
         print(report.render(storage, plots=plots))
         return
-    summary = report.summarize(rows, holdout=report.load_holdout(storage))
+    days = report.eval_window(rows)
+    summary = report.summarize(rows, days, holdout=report.load_holdout(storage))
     header, body = report.table_one_rows(summary)
-    print_rich_table(header, body, "Table I (mean over days 4-9; +-std across seeds)")
+    print_rich_table(header, body, f"Table I ({report.window_words(days)})")
     print(report.budget_line(storage))
     print_rich_table(report.PER_DAY_HEADER, report.per_day_rows(rows), "Per day (mean over seeds)")
     if plots:
@@ -140,33 +141,61 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     ids = {r.run_id for r in runs}
     rows = [r for r in report.load_metrics(cfg.storage) if r["run_id"] in ids]
     # The paper's Table I averages days 4-9; the large world's, days 4 to the last.
-    days = (4, 9) if cfg.world == "paper" else (min(4, cfg.days), cfg.days)
+    days = report.eval_window(rows)
     summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
     extra = {}
     if cfg.world != "paper":
-        from vlmvac.stats import compare, seed_means
+        from vlmvac.stats import compare
+        from vlmvac.storage import location
 
         extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": main_size}
         extra.update(compare(cfg.storage, runs, days))
-        by_buffer = {str(main_size): {m: seed_means(rows, m, days) for m in methods}}
-        every = report.load_metrics(cfg.storage)
-        for b, ms in sweep.items():
-            ids_b = {sweep_run(base, m, s, f"-b{b}").run_id for s in args.seeds for m in ms}
-            rows_b = [r for r in every if r["run_id"] in ids_b]
-            by_buffer[str(b)] = {m: seed_means(rows_b, m, days) for m in ms}
-        extra["buffer_sizes"] = {
-            b: {m: float(sum(v.values()) / len(v)) if v else None for m, v in per.items()}
-            for b, per in by_buffer.items()
-        }
+        extra.update(_buffer_sweep(cfg, base, methods, sweep, args.seeds, days))
+        if not args.no_plots and len(extra["buffer_sizes"]) > 1:
+            extra["buffer_plot"] = str(
+                report.plot_buffer_sizes(extra, location(cfg.storage) / "report")
+            )
     if args.format == "json":
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
-        print(json.dumps({**report.summary_json(summary, args.seeds), **extra}))
+        print(json.dumps({**report.summary_json(summary, args.seeds, cfg.world), **extra}))
         return _not_done(ran)
     _print_report(cfg.storage, not args.no_plots)
-    for p in extra.get("paired", {}).values():
-        print(p["words"])
+    for label, comp in (
+        ("days " + "-".join(map(str, days)), extra),
+        ("revisit days", extra.get("revisit", {})),
+    ):
+        for p in comp.get("paired", {}).values():
+            print(f"{label}: {p['words']}")
+    if "buffer_plot" in extra:
+        print(f"buffer sizes: {extra['buffer_plot']}")
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return _not_done(ran)
+
+
+def _buffer_sweep(cfg, base: dict, methods: list, sweep: dict, seeds: list, days) -> dict:
+    """Mean F1 over the eval days (all, and revisits) of each method at each buffer size."""
+    import numpy as np
+
+    from vlmvac import report
+    from vlmvac.stats import revisits, seed_means
+
+    from .day import sweep_run
+
+    every = report.load_metrics(cfg.storage)
+    again = revisits(every)
+    sizes = {base["buffer_size"]: methods, **sweep}
+    out: dict = {"buffer_sizes": {}, "buffer_sizes_revisit": {}}
+    for b, ms in sorted(sizes.items()):
+        tag = "" if b == base["buffer_size"] else f"-b{b}"
+        ids = {sweep_run(base, m, s, tag).run_id for s in seeds for m in ms}
+        rows = [r for r in every if r["run_id"] in ids]
+        back = [r for r in rows if r["day"] in again.get(r["run_id"], ())]
+        for key, rs in (("buffer_sizes", rows), ("buffer_sizes_revisit", back)):
+            per = {m: seed_means(rs, m, days) for m in ms}
+            out[key][str(b)] = {
+                m: float(np.mean(list(v.values()))) if v else None for m, v in per.items()
+            }
+    return out
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:

@@ -87,6 +87,10 @@ def test_reproduce_in_the_large_world_pairs_methods_and_sweeps_buffers(tmp_path,
     assert main([*args, *tiny, "--storage", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["world"] == "large" and out["eval_days"] == [1, 1] and out["buffer_size"] == 8
+    assert out["protocol"] == "large" and "holdout_f1" in out["methods"]["replay"]
+    # day 1 is every room's first visit: no revisit day to score yet
+    assert out["revisit"]["days"] == {"0": 0, "1": 0} and out["revisit"]["paired"] == {}
+    assert out["buffer_sizes_revisit"]["8"] == {"replay": None, "naive": None}
     assert set(out["methods"]) == {"replay", "naive"} and set(out["paired"]) == {"naive"}
     for p in out["paired"].values():
         assert p["n"] == 2 and p["lo"] <= p["diff"] <= p["hi"] and "replay" in p["words"]

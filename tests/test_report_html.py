@@ -11,7 +11,8 @@ import pytest
 from report_pool import EVIL_ITEM, f1_of, make_report_pool
 
 from flows.cli import main
-from vlmvac.report_html import build_html, eval_window, thumbnail
+from vlmvac.report import eval_window
+from vlmvac.report_html import build_html, thumbnail
 from vlmvac.types import AVOID, SUCK
 
 
@@ -126,6 +127,8 @@ def test_thumbnail_draws_the_teachers_boxes_in_their_class_colours():
 def test_eval_window_falls_back_to_the_days_run_so_far():
     assert eval_window([{"day": d} for d in (1, 2, 3)]) == (1, 3)
     assert eval_window([{"day": d} for d in (1, 5)]) == (4, 9)
+    # longer runs (the large world's 30 days) average days 4 to the last
+    assert eval_window([{"day": d} for d in range(1, 31)]) == (4, 30)
 
 
 def test_cli_writes_the_page_and_an_empty_storage_says_so(tmp_path, capsys):

@@ -11,7 +11,9 @@ from vlmvac.stats import (
     by_floor,
     by_size,
     detections_of,
+    paired_against,
     paired_difference,
+    revisits,
     run_scored,
     scored_rows,
     t_quantile,
@@ -120,3 +122,30 @@ def test_rescoring_a_large_run_gives_its_days_f1(tmp_path):
     floors = by_floor(scored, conf=0.0)
     assert list(floors) == [row["room"]] and floors[row["room"]].f1 == pytest.approx(row["f1"])
     assert set(by_size(scored, conf=0.0)) <= {"small", "large"}
+
+
+def test_revisit_days_are_the_days_of_a_room_seen_before():
+    rooms = ["oak", "tile", "oak", "rug", "tile", "tile"]
+    rows = [{"run_id": "a", "day": d, "room": r} for d, r in enumerate(rooms, 1)]
+    rows += [{"run_id": "b", "day": 1, "room": "oak"}]
+    assert revisits(rows) == {"a": {3, 5, 6}}
+
+
+def test_paired_against_the_reference_method():
+    per = {"replay": {0: 0.5, 1: 0.7}, "random": {0: 0.4, 1: 0.4}, "naive": {2: 0.1}}
+    out = paired_against(per)
+    assert set(out) == {"random"}  # naive shares no seed with replay: no pair
+    assert out["random"]["diff"] == pytest.approx(0.2) and out["random"]["n"] == 2
+    assert "replay" in out["random"]["words"]
+
+
+def test_buffer_size_plot_is_written(tmp_path):
+    from vlmvac.report import plot_buffer_sizes
+
+    sweep = {
+        "buffer_sizes": {"100": {"replay": 0.5, "random": 0.4}, "300": {"replay": 0.6}},
+        "buffer_sizes_revisit": {"100": {"replay": 0.7}, "300": {"replay": 0.8}},
+    }
+    path = plot_buffer_sizes(sweep, tmp_path / "report")
+    assert path == tmp_path / "report" / "buffer_sizes.png"
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -14,6 +14,21 @@ BLOCKS = ((1, 3), (4, 6), (7, 9))
 # The paper's Table I (VLM-Vac, ICRA 2025): F1 over days 4-9 and the GPU energy relative to
 # cumulative learning (replay used 47% of its energy).
 PAPER_F1 = {"replay": 0.913, "cumulative": 0.930, "naive": 0.239}
+EVAL_DAYS = (4, 9)  # the paper's Table I window
+
+
+def eval_window(rows: list[dict], paper: tuple[int, int] = EVAL_DAYS) -> tuple[int, int]:
+    """The days Table I averages: the paper's 4-9 for its 9 days, days 4 to the last for longer
+    runs (the large world's 30), every day run so far before day 4."""
+    first, last = min(r["day"] for r in rows), max(r["day"] for r in rows)
+    if last < paper[0]:
+        return (first, last)
+    return (paper[0], max(paper[1], last))
+
+
+def window_words(days: tuple[int, int]) -> str:
+    """Table I's title: "mean over days 4-9; +-std across seeds"."""
+    return f"mean over days {days[0]}-{days[1]}; +-std across seeds"
 
 
 def load_metrics(storage: StoragePath | str) -> list[dict]:
@@ -137,7 +152,7 @@ def _fmt(c) -> str:
 
 
 def table_one(summary: list[dict]) -> str:
-    """The paper's Table I: F1 over days 4-9, energy per day, query % per 3-day block."""
+    """The paper's Table I: mean F1 over the eval days, energy per day, query % per 3-day block."""
     return format_table(*table_one_rows(summary))
 
 
@@ -293,16 +308,53 @@ def plot(rows: list[dict], out_dir: str | Path | RemotePath) -> list[StoragePath
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for key, fig in figs.items():
-        path = out_dir / f"{key}_per_day.png"
-        if isinstance(path, RemotePath):
-            buf = io.BytesIO()
-            fig.savefig(buf, format="png")
-            path.write_bytes(buf.getvalue())
-        else:
-            fig.savefig(path)
+        paths.append(_save(fig, out_dir / f"{key}_per_day.png"))
         plt.close(fig)
-        paths.append(path)
     return paths
+
+
+def _save(fig, path: StoragePath) -> StoragePath:
+    """A figure as PNG at path (a file, or one object under an s3:// prefix)."""
+    if isinstance(path, RemotePath):
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        path.write_bytes(buf.getvalue())
+    else:
+        fig.savefig(path)
+    return path
+
+
+def plot_buffer_sizes(sweep: dict, out_dir: str | Path | RemotePath) -> StoragePath:
+    """buffer_sizes.png: mean F1 per method against the buffer size, over the eval days and over
+    the revisit days (`sweep` holds `buffer_sizes` and `buffer_sizes_revisit`, as JSON)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("buffer_sizes", "all eval days"), ("buffer_sizes_revisit", "revisit days")]
+    panels = [(k, t) for k, t in panels if sweep.get(k)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), dpi=120)
+    for ax, (key, title) in zip(np.atleast_1d(axes), panels):
+        by_size = {int(b): v for b, v in sweep[key].items()}
+        for method in sorted({m for v in by_size.values() for m in v}):
+            pts = [(b, v[method]) for b, v in sorted(by_size.items()) if v.get(method) is not None]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", label=method)
+        ax.set_xscale("log")
+        ax.set_xticks(sorted(by_size), [str(b) for b in sorted(by_size)])
+        ax.minorticks_off()
+        ax.set_xlabel("replay buffer (frames)")
+        ax.set_ylabel("F1 at conf 0.9")
+        ax.set_title(f"F1 by buffer size, {title}")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    out_dir = location(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = _save(fig, out_dir / "buffer_sizes.png")
+    plt.close(fig)
+    return path
 
 
 def budget_line(storage: StoragePath | str) -> str:
@@ -337,11 +389,12 @@ def render(storage: StoragePath | str, plots: bool = True) -> str:
     rows = load_metrics(check_storage(storage))
     if not rows:
         return f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
+    days = eval_window(rows)
     parts = [
-        "Table I (mean over days 4-9; +-std across seeds). F1: micro, vs the world's truth; "
+        f"Table I ({window_words(days)}). F1: micro, vs the world's truth; "
         "F1 paper-metric: P and R averaged over suck/avoid vs the teacher's labels (the paper's "
         "ultralytics val at conf 0.9); paper: the paper's reported F1",
-        table_one(summarize(rows, holdout=load_holdout(storage))),
+        table_one(summarize(rows, days, holdout=load_holdout(storage))),
         budget_line(storage),
         "",
         "Per day (mean over seeds)",
@@ -362,7 +415,7 @@ def render(storage: StoragePath | str, plots: bool = True) -> str:
     return "\n".join(parts)
 
 
-def summary_json(summary: list[dict], seeds: list[int]) -> dict:
+def summary_json(summary: list[dict], seeds: list[int], protocol: str = "paper") -> dict:
     """The machine-readable Table I of `vlmvac reproduce --format json`."""
 
     def clean(v):
@@ -382,8 +435,9 @@ def summary_json(summary: list[dict], seeds: list[int]) -> dict:
             "query_pct": [clean(s[f"query_pct_d{a}-{b}"]) for a, b in BLOCKS],
             "forgetting": clean(s["forgetting"]),
             "bwt": clean(s["bwt"]),
+            "holdout_f1": clean(s["holdout_f1"]),
         }
-    return {"protocol": "paper", "seeds": list(seeds), "methods": methods}
+    return {"protocol": protocol, "seeds": list(seeds), "methods": methods}
 
 
 def draw_detections(image: np.ndarray, dets, threshold: float = 0.0) -> np.ndarray:

@@ -29,7 +29,6 @@ if TYPE_CHECKING:
 THUMB_PX = 96
 PER_CLUSTER = 4
 PER_RUN = 60
-EVAL_DAYS = (4, 9)
 _AVOID_RGB, _SUCK_RGB = (230, 40, 40), (40, 200, 60)  # report.draw_detections' colours
 
 _CSS = """
@@ -110,13 +109,6 @@ def _table(header: list[str], body: Iterable[str], table_id: str = "") -> str:
         f'<div class="scroll"><table{ident}><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(body)}</tbody></table></div>"
     )
-
-
-def eval_window(rows: list[dict], paper: tuple[int, int] = EVAL_DAYS) -> tuple[int, int]:
-    """The paper's days 4-9 when the runs reach them, else every day run so far (1..last)."""
-    if any(paper[0] <= r["day"] <= paper[1] for r in rows):
-        return paper
-    return (min(r["day"] for r in rows), max(r["day"] for r in rows))
 
 
 def table_one_html(summary: list[dict]) -> str:
@@ -370,12 +362,12 @@ def build_html(
         return head + f'<p id="empty">{_e(msg)}</p></main></body></html>'
     pool = Pool(storage)
     holdout = report.load_holdout(storage)
-    window = eval_window(rows)
+    window = report.eval_window(rows)
     summary = report.summarize(rows, eval_days=window, holdout=holdout)
     runs = sorted({r["run_id"] for r in rows})
     days = f"days {window[0]}-{window[1]}"
-    if window != EVAL_DAYS:
-        days += f" (the runs have not reached day {EVAL_DAYS[0]}; the paper averages days 4-9)"
+    if window[0] < report.EVAL_DAYS[0]:
+        days += " (the runs have not reached day 4; the paper averages days 4-9)"
     try:
         budget = report.budget_line(storage)
     except (KeyError, ValueError):

@@ -156,8 +156,10 @@ def run_scored(
     run_id: str,
     days: tuple[int, int] | None = None,
     cache: dict | None = None,
+    only: set[int] | None = None,
 ) -> list[tuple[Label, Detections]]:
-    """A world run's scored frames (truth, stored detections) on days in [lo, hi] (None: all).
+    """A world run's scored frames (truth, stored detections) on days in [lo, hi] (None: all),
+    and in `only` when given.
 
     `cache` keeps each rendered day's truth for the next run of the same world (every method of
     a seed sees the same frames)."""
@@ -170,6 +172,7 @@ def run_scored(
         raise ValueError(f"run {run_id!r} has no ground truth (source {cfg.source!r})")
     rows = Pool(cfg.storage, robot_id=cfg.robot_id).read("frames", "run_id = ?", [run_id])
     rows = [r for r in rows.to_pylist() if days is None or days[0] <= r["day"] <= days[1]]
+    rows = [r for r in rows if only is None or r["day"] in only]
     src = WorldSource(
         cfg.seed, cfg.frames_per_day, cfg.image_size, robot_id=cfg.robot_id, world=cfg.world
     )
@@ -198,6 +201,29 @@ def seed_means(
     return {s: float(np.mean(v)) for s, v in sorted(out.items())}
 
 
+def revisits(rows: Sequence[Mapping]) -> dict[str, set[int]]:
+    """Per run, the days whose room it had already visited on an earlier day (daily_metrics)."""
+    seen: dict[str, set[str]] = {}
+    out: dict[str, set[int]] = {}
+    for r in sorted(rows, key=lambda r: (r["run_id"], r["day"])):
+        rooms = seen.setdefault(r["run_id"], set())
+        if r.get("room") in rooms:
+            out.setdefault(r["run_id"], set()).add(r["day"])
+        rooms.add(r.get("room"))
+    return out
+
+
+def paired_against(per: Mapping[str, Mapping[int, float]], reference: str = "replay") -> dict:
+    """Reference - each other method over seeds: {method: {diff, lo, hi, n, words}}."""
+    out = {}
+    if per.get(reference):
+        for m, v in per.items():
+            if m != reference and set(v) & set(per[reference]):
+                p = paired_difference(per[reference], v)
+                out[m] = {**p.as_json(), "words": p.words(reference, m)}
+    return out
+
+
 def compare(
     storage: StoragePath | str,
     runs: Sequence,
@@ -205,30 +231,55 @@ def compare(
     reference: str = "replay",
 ) -> dict:
     """`paired` (reference - each other method, over seeds), `by_size` and `by_floor` (F1 per
-    group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed)."""
+    group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed) on
+    `days`, and the same on the revisit days alone (`revisit`: a room the run had seen before,
+    where a buffer can help; a first visit scores what the base and the other rooms taught)."""
     from vlmvac.report import load_metrics
 
     ids = {c.run_id for c in runs}
     rows = [r for r in load_metrics(storage) if r["run_id"] in ids]
+    again = revisits(rows)
     methods = list(dict.fromkeys(c.method for c in runs))
     per = {m: seed_means(rows, m, days) for m in methods}
-    paired = {}
-    if reference in per and per[reference]:
-        for m in methods:
-            if m != reference and set(per[m]) & set(per[reference]):
-                p = paired_difference(per[reference], per[m])
-                paired[m] = {**p.as_json(), "words": p.words(reference, m)}
+    back = [r for r in rows if r["day"] in again.get(r["run_id"], ())]
+    first = [r for r in rows if r["day"] not in again.get(r["run_id"], ())]
+    per_back = {m: seed_means(back, m, days) for m in methods}
     sizes: dict[str, dict[str, list[float]]] = {}
     floors: dict[str, dict[str, list[float]]] = {}
+    sizes_back: dict[str, dict[str, list[float]]] = {}
+    floors_back: dict[str, dict[str, list[float]]] = {}
     cache: dict = {}
     for c in runs:
         scored = run_scored(storage, c.run_id, days, cache)
-        for table, groups in ((sizes, by_size(scored, c.gate_threshold)),
-                              (floors, by_floor(scored, c.gate_threshold))):  # fmt: skip
+        scored_back = run_scored(storage, c.run_id, days, cache, again.get(c.run_id, set()))
+        for table, groups in (
+            (sizes, by_size(scored, c.gate_threshold)),
+            (floors, by_floor(scored, c.gate_threshold)),
+            (sizes_back, by_size(scored_back, c.gate_threshold)),
+            (floors_back, by_floor(scored_back, c.gate_threshold)),
+        ):
             for g, m in groups.items():
                 table.setdefault(g, {}).setdefault(c.method, []).append(m.f1)
 
     def means(table: dict) -> dict:
         return {g: {m: float(np.mean(v)) for m, v in t.items()} for g, t in sorted(table.items())}
 
-    return {"paired": paired, "by_size": means(sizes), "by_floor": means(floors)}
+    def overall(per_seed: dict) -> dict:
+        return {m: float(np.mean(list(v.values()))) if v else None for m, v in per_seed.items()}
+
+    revisit = {
+        "days": {
+            c.seed: sum(days[0] <= d <= days[1] for d in again.get(c.run_id, ())) for c in runs
+        },
+        "f1": overall(per_back),
+        "f1_first_visits": overall({m: seed_means(first, m, days) for m in methods}),
+        "paired": paired_against(per_back, reference),
+        "by_size": means(sizes_back),
+        "by_floor": means(floors_back),
+    }
+    return {
+        "paired": paired_against(per, reference),
+        "by_size": means(sizes),
+        "by_floor": means(floors),
+        "revisit": revisit,
+    }
