@@ -14,7 +14,8 @@ def test_backfill_three_days_through_prefect(tmp_path):
 
     from flows.day import backfill
 
-    cfg = tiny_config(tmp_path, embedder="minilm").to_dict()  # the real MiniLM model
+    # the real MiniLM model; epochs alone bound training, so the runs below can match exactly
+    cfg = tiny_config(tmp_path, embedder="minilm", max_train_seconds=None).to_dict()
     rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
     assert [(r["run_id"], r["day"]) for r in rows] == [
         (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
@@ -42,6 +43,19 @@ def test_backfill_three_days_through_prefect(tmp_path):
     assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2) == []
     assert pool.read("daily_metrics").num_rows == 6
     assert pool.read("frames").num_rows == 6 * 14
+
+    # side by side, the runs learn exactly what they learn one after the other
+    import torch
+
+    alone = {**cfg, "storage": str(tmp_path / "alone")}
+    backfill(alone, days=3, methods=["replay", "naive"], seeds=[0], workers=1)
+    for run in ("replay-s0", "naive-s0"):
+        for d in (1, 2, 3):
+            a, b = (
+                torch.load(root / "checkpoints" / "robot-0" / run / f"day-{d}.pt")["state_dict"]
+                for root in (tmp_path, tmp_path / "alone")
+            )
+            assert all(torch.equal(a[k], b[k]) for k in a), (run, d)
 
 
 @pytest.mark.usefixtures("prefect_harness")

@@ -91,6 +91,44 @@ def test_fresh_models_are_seeded():
     )
 
 
+def test_students_built_side_by_side_in_threads_are_their_seeds():
+    """Runs in threads (backfill --workers) each get the weights their seed gives alone, while
+    another thread seeds torch and draws from it (as a run's night does beside them)."""
+    import threading
+
+    from vlmvac.student.train import seeded
+
+    alone = {s: weights(BuiltinStudent(SIZE, seed=s)) for s in (0, 1)}
+    start, built = threading.Barrier(4), []
+
+    def build(seed: int) -> None:
+        start.wait()
+        built.extend((seed, weights(BuiltinStudent(SIZE, seed=seed))) for _ in range(6))
+
+    def reseed() -> None:
+        start.wait()
+        for i in range(300):
+            with seeded(i):
+                torch.rand(2000)
+
+    threads = [threading.Thread(target=build, args=(s,)) for s in (0, 1, 0)]
+    threads.append(threading.Thread(target=reseed))
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(built) == 18 and all(torch.equal(w, alone[s]) for s, w in built)
+
+
+def test_training_draws_nothing_from_torchs_global_rng():
+    """fit holds no lock while it trains: that is safe only while it leaves torch's RNG alone."""
+    images, labels = toy_frames(8)
+    s = BuiltinStudent(SIZE, seed=0)
+    state = torch.get_rng_state()
+    s.fit(images, labels, epochs=2, seed=1)
+    assert torch.equal(torch.get_rng_state(), state)
+
+
 def test_short_fit_reduces_loss_and_reports_stats():
     images, labels = toy_frames(8)
     s = BuiltinStudent(SIZE, seed=0)

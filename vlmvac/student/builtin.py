@@ -22,6 +22,7 @@ from vlmvac.student.train import (
     label_targets,
     num_threads,
     resize_images,
+    seeded,
     to_tensor,
     train_loop,
 )
@@ -85,8 +86,7 @@ class BuiltinStudent:
         self.bf16 = bf16_supported()
         self.train_threads = train_threads
         self.channel_shuffle = channel_shuffle
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+        with seeded(seed):
             self.net = StudentNet(**self.arch)
         self.net = self.net.to(memory_format=torch.channels_last).eval()
         self.cal_avoid = Platt()
@@ -219,8 +219,9 @@ class BuiltinStudent:
         n = len(images)
         arr, scales = resize_images(images, self.input_size)
         boxes, suck = label_targets(labels, scales)
-        with num_threads(self._train_threads()), torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+        # Training draws nothing from torch's global RNG (batch order and augmentation come from
+        # numpy's rng(seed)), so no lock is held here and runs in threads train side by side.
+        with num_threads(self._train_threads()):
             stats = train_loop(
                 self.net,
                 arr,

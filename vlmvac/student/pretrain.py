@@ -98,7 +98,13 @@ def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = N
     """Train a base from scratch on the pretraining world; returns the file's contents."""
     from vlmvac.energy import EnergyMeter
     from vlmvac.student.builtin import BuiltinStudent
-    from vlmvac.student.train import label_targets, num_threads, resize_images, train_loop
+    from vlmvac.student.train import (
+        label_targets,
+        num_threads,
+        resize_images,
+        seeded,
+        train_loop,
+    )
     from vlmvac.types import AVOID, Label
     from vlmvac.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
 
@@ -124,16 +130,11 @@ def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = N
     ]
     arr, scales = resize_images([f.image for f in frames], student.input_size)
     boxes, empty = label_targets(labels, scales)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(spec.seed)
+    with seeded(spec.seed):
         head = _CategoryHead(student.net, len(PRETRAIN_CATEGORIES), [f.classes for f in frames])
     try:
-        with (
-            EnergyMeter() as meter,
-            num_threads(threads or student._train_threads()),
-            torch.random.fork_rng(devices=[]),
-        ):
-            torch.manual_seed(spec.seed)
+        # No torch RNG draws in training (see BuiltinStudent.fit): nothing to seed or lock.
+        with EnergyMeter() as meter, num_threads(threads or student._train_threads()):
             stats = train_loop(
                 student.net,
                 arr,
