@@ -173,6 +173,55 @@ def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(tmp_path):
     assert Counter((f["run_id"], f["day"]) for f in rows) == {k: 14 for k in want}
 
 
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real `dask scheduler` and one `dask worker` process on loopback: its address."""
+    from conftest import free_port, stop_process
+    from distributed import Client
+
+    dask = str(Path(sys.executable).with_name("dask"))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    log = open(tmp_path / "dask.log", "w")  # noqa: SIM115 (closed below)
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", addr.rsplit(":", 1)[1],
+             "--no-dashboard"],
+            env=env, stdout=log, stderr=subprocess.STDOUT,
+        )
+    ]  # fmt: skip
+    procs.append(
+        subprocess.Popen(
+            [dask, "worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard"],
+            env=env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+        )
+    )  # fmt: skip
+    try:
+        with Client(addr, timeout=60) as client:
+            client.wait_for_workers(1, timeout=60)
+        yield addr
+    finally:
+        for p in reversed(procs):
+            stop_process(p)
+        log.close()
+
+
+@pytest.mark.usefixtures("prefect_harness")
+def test_a_fleet_runs_on_an_existing_dask_scheduler(dask_cluster, tmp_path):
+    """--dask-address: the days run on a separate scheduler's worker process, not in a cluster
+    of the CLI's own."""
+    from distributed import Client
+
+    from flows.cli import main
+
+    storage = str(tmp_path / "fleet")
+    assert main([*_fleet(storage, 2, 1, "--dask-address", dask_cluster)]) == 0
+    assert dict(_counts(storage)) == _expected(storage, 2, 1)
+    with Client(dask_cluster, timeout=30) as client:
+        ran = client.run_on_scheduler(lambda dask_scheduler: list(dask_scheduler.task_prefixes))
+    assert "chain_day" in ran  # the days went through that scheduler (its only worker ran them)
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
