@@ -145,12 +145,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
     extra = {}
     if cfg.world != "paper":
-        from vlmvac.stats import compare
+        from vlmvac.stats import by_buffer_size, compare
         from vlmvac.storage import location
 
         extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": main_size}
         extra.update(compare(cfg.storage, runs, days))
-        extra.update(_buffer_sweep(cfg, base, methods, sweep, args.seeds, days))
+        groups = {main_size: runs}
+        for b, ms in sweep.items():
+            groups[b] = [sweep_run(base, m, s, f"-b{b}") for s in args.seeds for m in ms]
+        extra.update(by_buffer_size(cfg.storage, groups, days))
         if not args.no_plots and len(extra["buffer_sizes"]) > 1:
             extra["buffer_plot"] = str(
                 report.plot_buffer_sizes(extra, location(cfg.storage) / "report")
@@ -170,32 +173,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"buffer sizes: {extra['buffer_plot']}")
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return _not_done(ran)
-
-
-def _buffer_sweep(cfg, base: dict, methods: list, sweep: dict, seeds: list, days) -> dict:
-    """Mean F1 over the eval days (all, and revisits) of each method at each buffer size."""
-    import numpy as np
-
-    from vlmvac import report
-    from vlmvac.stats import revisits, seed_means
-
-    from .day import sweep_run
-
-    every = report.load_metrics(cfg.storage)
-    again = revisits(every)
-    sizes = {base["buffer_size"]: methods, **sweep}
-    out: dict = {"buffer_sizes": {}, "buffer_sizes_revisit": {}}
-    for b, ms in sorted(sizes.items()):
-        tag = "" if b == base["buffer_size"] else f"-b{b}"
-        ids = {sweep_run(base, m, s, tag).run_id for s in seeds for m in ms}
-        rows = [r for r in every if r["run_id"] in ids]
-        back = [r for r in rows if r["day"] in again.get(r["run_id"], ())]
-        for key, rs in (("buffer_sizes", rows), ("buffer_sizes_revisit", back)):
-            per = {m: seed_means(rs, m, days) for m in ms}
-            out[key][str(b)] = {
-                m: float(np.mean(list(v.values()))) if v else None for m, v in per.items()
-            }
-    return out
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:

@@ -264,15 +264,12 @@ def compare(
     def means(table: dict) -> dict:
         return {g: {m: float(np.mean(v)) for m, v in t.items()} for g, t in sorted(table.items())}
 
-    def overall(per_seed: dict) -> dict:
-        return {m: float(np.mean(list(v.values()))) if v else None for m, v in per_seed.items()}
-
     revisit = {
         "days": {
             c.seed: sum(days[0] <= d <= days[1] for d in again.get(c.run_id, ())) for c in runs
         },
-        "f1": overall(per_back),
-        "f1_first_visits": overall({m: seed_means(first, m, days) for m in methods}),
+        "f1": over_seeds(per_back),
+        "f1_first_visits": over_seeds({m: seed_means(first, m, days) for m in methods}),
         "paired": paired_against(per_back, reference),
         "by_size": means(sizes_back),
         "by_floor": means(floors_back),
@@ -283,3 +280,28 @@ def compare(
         "by_floor": means(floors),
         "revisit": revisit,
     }
+
+
+def by_buffer_size(
+    storage: StoragePath | str, groups: Mapping[int, Sequence], days: tuple[int, int]
+) -> dict:
+    """`buffer_sizes` and `buffer_sizes_revisit`: per buffer size (the runs of `groups`, size ->
+    RunConfigs), each method's F1 over `days` and over its revisit days, mean over seeds."""
+    from vlmvac.report import load_metrics
+
+    every = load_metrics(storage)
+    again = revisits(every)
+    out: dict = {"buffer_sizes": {}, "buffer_sizes_revisit": {}}
+    for size, runs in sorted(groups.items()):
+        ids = {c.run_id for c in runs}
+        methods = list(dict.fromkeys(c.method for c in runs))
+        rows = [r for r in every if r["run_id"] in ids]
+        back = [r for r in rows if r["day"] in again.get(r["run_id"], ())]
+        for key, rs in (("buffer_sizes", rows), ("buffer_sizes_revisit", back)):
+            out[key][str(size)] = over_seeds({m: seed_means(rs, m, days) for m in methods})
+    return out
+
+
+def over_seeds(per: Mapping[str, Mapping[int, float]]) -> dict[str, float | None]:
+    """Each method's mean over its seeds' values (None: no seed has one)."""
+    return {m: float(np.mean(list(v.values()))) if v else None for m, v in per.items()}
