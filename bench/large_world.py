@@ -55,6 +55,8 @@ def markdown(out: dict) -> str:
         )
     lines += ["", f"Paired over seeds, days {days[0]}-{days[1]}:"]
     lines += [f"- {p['words']}" for p in out.get("paired", {}).values()]
+    lines += ["", "Paired over seeds, held-out F1 of every room seen, after the last night:"]
+    lines += [f"- {p['words']}" for p in out.get("paired_holdout", {}).values()]
     lines += ["", "Paired over seeds, revisit days:"]
     lines += [f"- {p['words']}" for p in back.get("paired", {}).values()]
     for key, title in (("by_size", "size class"), ("by_floor", "floor")):

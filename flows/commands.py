@@ -115,7 +115,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from vlmvac import report
 
-    from .day import backfill, sweep_run
+    from .day import backfill
 
     cfg, methods = args.config, list(args.methods)
     sizes = args.buffer_sizes or [cfg.buffer_size]
@@ -137,27 +137,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         for b, ms in sweep.items():
             c = {**base, "buffer_size": b}
             ran += backfill(c, cfg.days, ms, args.seeds, args.force, args.workers, f"-b{b}")
-    runs = [sweep_run(base, m, s) for s in args.seeds for m in methods]
-    ids = {r.run_id for r in runs}
-    rows = [r for r in report.load_metrics(cfg.storage) if r["run_id"] in ids]
-    # The paper's Table I averages days 4-9; the large world's, days 4 to the last.
-    days = report.eval_window(rows)
-    summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
-    extra = {}
-    if cfg.world != "paper":
-        from vlmvac.stats import by_buffer_size, compare
-        from vlmvac.storage import location
-
-        extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": main_size}
-        extra.update(compare(cfg.storage, runs, days))
-        groups = {main_size: runs}
-        for b, ms in sweep.items():
-            groups[b] = [sweep_run(base, m, s, f"-b{b}") for s in args.seeds for m in ms]
-        extra.update(by_buffer_size(cfg.storage, groups, days))
-        if not args.no_plots and len(extra["buffer_sizes"]) > 1:
-            extra["buffer_plot"] = str(
-                report.plot_buffer_sizes(extra, location(cfg.storage) / "report")
-            )
+    days, summary, extra = reproduce_results(
+        cfg, base, methods, args.seeds, sweep, plots=not args.no_plots
+    )
     if args.format == "json":
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
         print(json.dumps({**report.summary_json(summary, args.seeds, cfg.world), **extra}))
@@ -173,6 +155,39 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"buffer sizes: {extra['buffer_plot']}")
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
     return _not_done(ran)
+
+
+def reproduce_results(
+    cfg, base: dict, methods: list[str], seeds: list[int], sweep: dict, plots: bool = True
+) -> tuple[tuple[int, int], list[dict], dict]:
+    """The eval days, Table I and (beyond the paper's world) the paired comparisons, F1 by size
+    and floor and the buffer sweep of reproduce's runs, read from the storage (nothing runs)."""
+    from vlmvac import report
+
+    from .day import sweep_run
+
+    runs = [sweep_run(base, m, s) for s in seeds for m in methods]
+    ids = {r.run_id for r in runs}
+    rows = [r for r in report.load_metrics(cfg.storage) if r["run_id"] in ids]
+    # The paper's Table I averages days 4-9; the large world's, days 4 to the last.
+    days = report.eval_window(rows)
+    summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
+    if cfg.world == "paper":
+        return days, summary, {}
+    from vlmvac.stats import by_buffer_size, compare
+    from vlmvac.storage import location
+
+    extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": base["buffer_size"]}
+    extra.update(compare(cfg.storage, runs, days))
+    groups = {base["buffer_size"]: runs}
+    for b, ms in sweep.items():
+        groups[b] = [sweep_run(base, m, s, f"-b{b}") for s in seeds for m in ms]
+    extra.update(by_buffer_size(cfg.storage, groups, days))
+    if plots and len(extra["buffer_sizes"]) > 1:
+        extra["buffer_plot"] = str(
+            report.plot_buffer_sizes(extra, location(cfg.storage) / "report")
+        )
+    return days, summary, extra
 
 
 def cmd_pretrain(args: argparse.Namespace) -> int:

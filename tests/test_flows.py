@@ -102,6 +102,7 @@ def test_reproduce_in_the_large_world_pairs_methods_and_sweeps_buffers(tmp_path,
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["world"] == "large" and out["eval_days"] == [1, 1] and out["buffer_size"] == 8
     assert out["protocol"] == "large" and "holdout_f1" in out["methods"]["replay"]
+    assert out["paired_holdout"] == {}  # --holdout-frames 0: nothing held out to pair
     # day 1 is every room's first visit: no revisit day to score yet
     assert out["revisit"]["days"] == {"0": 0, "1": 0} and out["revisit"]["paired"] == {}
     assert out["buffer_sizes_revisit"]["8"] == {"replay": None, "naive": None}

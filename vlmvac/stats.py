@@ -233,7 +233,8 @@ def compare(
     """`paired` (reference - each other method, over seeds), `by_size` and `by_floor` (F1 per
     group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed) on
     `days`, and the same on the revisit days alone (`revisit`: a room the run had seen before,
-    where a buffer can help; a first visit scores what the base and the other rooms taught)."""
+    where a buffer can help; a first visit scores what the base and the other rooms taught);
+    `paired_holdout` pairs the final held-out F1 over every room seen."""
     from vlmvac.report import load_metrics
 
     ids = {c.run_id for c in runs}
@@ -274,8 +275,17 @@ def compare(
         "by_size": means(sizes_back),
         "by_floor": means(floors_back),
     }
+    from vlmvac.report import forgetting_by_run, load_holdout
+
+    cl = forgetting_by_run([h for h in load_holdout(storage) if h["run_id"] in ids])
+    held: dict[str, dict[int, float]] = {}
+    for c in runs:
+        if c.run_id in cl:
+            held.setdefault(c.method, {})[c.seed] = cl[c.run_id]["average_accuracy"]
     return {
         "paired": paired_against(per, reference),
+        # the last night's student on held-out frames of every room seen (forgetting's view)
+        "paired_holdout": paired_against(held, reference),
         "by_size": means(sizes),
         "by_floor": means(floors),
         "revisit": revisit,
