@@ -5,8 +5,10 @@ address every day runs in this process as before (no cluster is started). Otherw
 each chain is one `chain-day` task submitted through prefect-dask's `DaskTaskRunner`: to a
 `distributed.LocalCluster` of K workers (one thread each, torch on one thread) or to an existing
 scheduler at `dask_address`. Plain days (fleet) get worker processes; day flows (backfill) get
-worker threads in this process, as their many task runs go through its one Prefect client. Day d of a chain takes day d-1's outcome as an input, so
-Dask runs it only after that day, and never after a day that failed or was not done. Inside the
+worker threads in this process, as their many task runs go through its one Prefect client.
+A chain holds one worker thread from its first day to its last, as in a thread pool: day d+1 is
+submitted when day d is done (never after a day that failed or was not done), and a chain not
+started yet waits for a free thread, the longest (cumulative) first. Inside the
 task the day is an `operating-day` flow (a task per step: backfill) or, with day_flows=False, a
 plain `vlmvac.day.run_day` with the same artifacts and log line (fleet): on 2 cores the dozen
 task runs a day cost the temporary server more than the day's own work at small sizes
@@ -168,36 +170,52 @@ def _run_on_dask(
     address: str | None,
     day_flows: bool,
 ) -> list[dict]:
-    from prefect.futures import as_completed
+    from distributed import as_completed
 
     logger = get_run_logger()
     # Cumulative trains on everything each night, so its runs are the longest: start them first.
-    order = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
-    futures, where = [], {}
+    waiting = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
+    outcomes, errors, where = {}, [], {}
     # Day flows (a dozen task runs a day) go through this process's own Prefect client from
     # in-process worker threads: from worker processes they cost the server more than the
     # day's work on 2 cores (the demo took 1.7x as long). Plain days need no such care.
     with dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
-        for i in order:
-            cfg, prev = runs[i], None
-            for day in range(1, days + 1):
-                params = dict(config=cfg.to_dict(), run_id=cfg.run_id, day=day, force=force)
-                params["day_flows"] = day_flows
-                prev = runner.submit(chain_day_task, parameters={**params, "previous": prev})
-                futures.append(prev)
-                where[prev] = (i, day)
-        outcomes, errors = {}, []
-        for fut in as_completed(futures):
-            i, day = where[fut]
+        pending = as_completed(loop=runner.client.loop)
+
+        def submit(i: int, day: int, previous: dict | None) -> None:
+            cfg = runs[i]
+            params = dict(config=cfg.to_dict(), run_id=cfg.run_id, day=day, force=force)
+            fut = runner.submit(
+                chain_day_task, parameters={**params, "previous": previous, "day_flows": day_flows}
+            )
+            where[fut.wrapped_future] = (fut, i, day)
+            pending.add(fut.wrapped_future)
+
+        def start_chains() -> None:
+            # A chain holds one worker thread until its last day, as a thread pool would: were
+            # every chain's next day queued at once, Dask would hand a worker the next chain's
+            # day 1 before the running chain's day 2 was ready, and the longest chain would
+            # finish last, alone (the demo took 1.34x as long).
+            free = _threads(runner.client, workers, address) - len(where)
+            while waiting and free > 0:
+                submit(waiting.pop(0), 1, None)
+                free -= 1
+
+        start_chains()
+        for done in pending:
+            fut, i, day = where.pop(done)
             try:
                 out = fut.result()
             except Exception as e:  # kept, raised once the other runs are done
                 logger.error("%s day %d: %s: %s", runs[i].run_id, day, type(e).__name__, e)
                 errors.append(e)
-                continue
-            outcomes[i, day] = out
-            if out["status"] != "blocked":
+                out = None
+            if out is not None:
+                outcomes[i, day] = out
                 progress.day_done(out["run_id"], out["day"], out["row"])
+            if out is not None and out["status"] in ("ran", "skipped") and day < days:
+                submit(i, day + 1, out)  # the chain keeps its thread
+            start_chains()
         if not address and not day_flows:  # our worker processes exit next: flush them first
             try:
                 runner.client.run(_flush_prefect)
@@ -206,6 +224,14 @@ def _run_on_dask(
     if errors:
         raise errors[0]
     return [outcomes[k]["row"] for k in sorted(outcomes) if outcomes[k]["row"] is not None]
+
+
+def _threads(client, workers: int, address: str | None) -> int:
+    """How many days can run at once: our cluster's workers, or the threads of the cluster at
+    `address` now (it may grow; at least one)."""
+    if not address:
+        return workers
+    return max(1, sum(client.nthreads().values()))
 
 
 async def _flush_prefect() -> None:
