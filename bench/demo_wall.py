@@ -6,7 +6,9 @@ python bench/demo_wall.py --before HEAD --frames-per-day 30 --epochs 1   # a qui
 
 "before" is `git archive REV` in a temp folder; "after" is this working tree, or `--after REV`. Each side builds
 its pretrained base first (untimed: the demo caches it), then runs `python -m flows.cli demo`
-piped (no TTY, as in CI) into a fresh storage folder. The sides alternate which goes first, and
+piped (no TTY, as in CI) into a fresh storage folder, with a fresh PREFECT_HOME (so Prefect's
+temporary server starts on an empty database, as on a new machine or in CI, not on one that has
+grown with every run before: `--shared-prefect-home`). The sides alternate which goes first, and
 the ratio compares each side's fastest demo. Options it does not know go to both demos.
 Prints one JSON line.
 """
@@ -37,9 +39,12 @@ def export(rev: str, dest: Path) -> Path:
     return out
 
 
-def cli(tree: Path, args: list[str]) -> float:
-    """Run `python -m flows.cli ARGS` with tree's code first on the path; seconds it took."""
+def cli(tree: Path, args: list[str], prefect_home: Path | None = None) -> float:
+    """Run `python -m flows.cli ARGS` with tree's code first on the path (and Prefect's
+    temporary server on a database of its own under prefect_home); seconds it took."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    if prefect_home is not None:
+        env["PREFECT_HOME"] = str(prefect_home)
     t0 = time.perf_counter()
     r = subprocess.run(
         [sys.executable, "-m", "flows.cli", *args],
@@ -74,6 +79,12 @@ def main() -> None:
     p.add_argument("--before", required=True, help="git revision to compare against")
     p.add_argument("--after", help="git revision to time as 'after' (default: this working tree)")
     p.add_argument("--reps", type=int, default=1)
+    p.add_argument(
+        "--shared-prefect-home",
+        action="store_true",
+        help="every demo on this user's PREFECT_HOME (its database grows with every run on the "
+        "machine) instead of a fresh one each",
+    )
     a, extra = p.parse_known_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="vlmvac-demo-wall-"))
@@ -89,7 +100,8 @@ def main() -> None:
         for side in ("before", "after") if n % 2 == 0 else ("after", "before"):
             st = tmp / side / f"run-{n}"
             args = ["demo", "--storage", str(st), "--base-dir", str(tmp / side / "b"), *extra]
-            times[side].append(round(cli(trees[side], args), 1))
+            home = None if a.shared_prefect_home else st / "prefect-home"
+            times[side].append(round(cli(trees[side], args, home), 1))
             print(f"{side} {n}: {times[side][-1]} s", file=sys.stderr)
     ratio = min(times["after"]) / min(times["before"])
     print(
@@ -101,6 +113,7 @@ def main() -> None:
                 "ratio_after_to_before": round(ratio, 4),
                 "load_avg_1m": round(os.getloadavg()[0], 2),
                 "reps": a.reps,
+                "prefect_home": "shared" if a.shared_prefect_home else "fresh per demo",
                 "demo_options": extra,
             }
         )

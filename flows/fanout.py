@@ -32,6 +32,7 @@ no row is duplicated or lost.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -95,6 +96,21 @@ chain_day_task = task(
     cache_policy=NO_CACHE,
     persist_result=False,
 )
+
+
+# Dask's own monitoring, for clusters we start. Its worker profiler samples every thread's stack
+# each 10 ms and its memory monitor polls psutil each 100 ms, both holding the GIL the training
+# threads need between torch ops: two trainings side by side on in-process workers ran 10-15%
+# slower than in plain threads, and as fast with these off (bench/fanout.py). Work stealing has
+# nothing to do here: each worker thread holds one chain.
+QUIET_DASK = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.scheduler.work-stealing": False,
+}
 
 
 def dask_runner(workers: int, address: str | None = None, processes: bool = True):
@@ -170,6 +186,7 @@ def _run_on_dask(
     address: str | None,
     day_flows: bool,
 ) -> list[dict]:
+    import dask
     from distributed import as_completed
 
     logger = get_run_logger()
@@ -179,7 +196,8 @@ def _run_on_dask(
     # Day flows (a dozen task runs a day) go through this process's own Prefect client from
     # in-process worker threads: from worker processes they cost the server more than the
     # day's work on 2 cores (the demo took 1.7x as long). Plain days need no such care.
-    with dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
+    quiet = dask.config.set(QUIET_DASK) if not address else contextlib.nullcontext()
+    with quiet, dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
         pending = as_completed(loop=runner.client.loop)
 
         def submit(i: int, day: int, previous: dict | None) -> None:
