@@ -168,21 +168,23 @@ def reproduce_results(
 
     runs = [sweep_run(base, m, s) for s in seeds for m in methods]
     ids = {r.run_id for r in runs}
-    rows = [r for r in report.load_metrics(cfg.storage) if r["run_id"] in ids]
+    # read once: on a bucket each read lists every partition
+    every, holdout = report.load_metrics(cfg.storage), report.load_holdout(cfg.storage)
+    rows = [r for r in every if r["run_id"] in ids]
     # The paper's Table I averages days 4-9; the large world's, days 4 to the last.
     days = report.eval_window(rows)
-    summary = report.summarize(rows, days, holdout=report.load_holdout(cfg.storage))
+    summary = report.summarize(rows, days, holdout=holdout)
     if cfg.world == "paper":
         return days, summary, {}
     from vlmvac.stats import by_buffer_size, compare
     from vlmvac.storage import location
 
     extra = {"world": cfg.world, "eval_days": list(days), "buffer_size": base["buffer_size"]}
-    extra.update(compare(cfg.storage, runs, days))
+    extra.update(compare(cfg.storage, runs, days, metrics=every, holdout=holdout))
     groups = {base["buffer_size"]: runs}
     for b, ms in sweep.items():
         groups[b] = [sweep_run(base, m, s, f"-b{b}") for s in seeds for m in ms]
-    extra.update(by_buffer_size(cfg.storage, groups, days))
+    extra.update(by_buffer_size(cfg.storage, groups, days, metrics=every))
     if plots and len(extra["buffer_sizes"]) > 1:
         extra["buffer_plot"] = str(
             report.plot_buffer_sizes(extra, location(cfg.storage) / "report")

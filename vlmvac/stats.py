@@ -229,16 +229,20 @@ def compare(
     runs: Sequence,
     days: tuple[int, int],
     reference: str = "replay",
+    metrics: Sequence[Mapping] | None = None,
+    holdout: Sequence[Mapping] | None = None,
 ) -> dict:
     """`paired` (reference - each other method, over seeds), `by_size` and `by_floor` (F1 per
     group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed) on
     `days`, and the same on the revisit days alone (`revisit`: a room the run had seen before,
     where a buffer can help; a first visit scores what the base and the other rooms taught);
-    `paired_holdout` pairs the final held-out F1 over every room seen."""
-    from vlmvac.report import load_metrics
+    `paired_holdout` pairs the final held-out F1 over every room seen. metrics and holdout: the
+    storage's daily_metrics and holdout rows when the caller has them (else they are read)."""
+    from vlmvac.report import forgetting_by_run, load_holdout, load_metrics
 
     ids = {c.run_id for c in runs}
-    rows = [r for r in load_metrics(storage) if r["run_id"] in ids]
+    metrics = load_metrics(storage) if metrics is None else metrics
+    rows = [r for r in metrics if r["run_id"] in ids]
     again = revisits(rows)
     methods = list(dict.fromkeys(c.method for c in runs))
     per = {m: seed_means(rows, m, days) for m in methods}
@@ -275,9 +279,8 @@ def compare(
         "by_size": means(sizes_back),
         "by_floor": means(floors_back),
     }
-    from vlmvac.report import forgetting_by_run, load_holdout
-
-    cl = forgetting_by_run([h for h in load_holdout(storage) if h["run_id"] in ids])
+    holdout = load_holdout(storage) if holdout is None else holdout
+    cl = forgetting_by_run([h for h in holdout if h["run_id"] in ids])
     held: dict[str, dict[int, float]] = {}
     for c in runs:
         if c.run_id in cl:
@@ -293,13 +296,17 @@ def compare(
 
 
 def by_buffer_size(
-    storage: StoragePath | str, groups: Mapping[int, Sequence], days: tuple[int, int]
+    storage: StoragePath | str,
+    groups: Mapping[int, Sequence],
+    days: tuple[int, int],
+    metrics: Sequence[Mapping] | None = None,
 ) -> dict:
     """`buffer_sizes` and `buffer_sizes_revisit`: per buffer size (the runs of `groups`, size ->
-    RunConfigs), each method's F1 over `days` and over its revisit days, mean over seeds."""
+    RunConfigs), each method's F1 over `days` and over its revisit days, mean over seeds.
+    metrics: the storage's daily_metrics rows when the caller has them (else they are read)."""
     from vlmvac.report import load_metrics
 
-    every = load_metrics(storage)
+    every = load_metrics(storage) if metrics is None else metrics
     again = revisits(every)
     out: dict = {"buffer_sizes": {}, "buffer_sizes_revisit": {}}
     for size, runs in sorted(groups.items()):
