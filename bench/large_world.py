@@ -40,9 +40,13 @@ def markdown(out: dict) -> str:
     """Table I, the paired comparisons and F1 by size and floor of a reproduce JSON line."""
     days = out.get("eval_days", [4, 30])
     back = out.get("revisit", {})
+    first = next(iter(out["methods"].values()), {})
+    blocks = " / ".join(
+        f"d{a}-{b}" for a, b in first.get("query_pct_days", [[1, 3], [4, 6], [7, 9]])
+    )
     lines = [
         f"| method | F1 days {days[0]}-{days[1]} (± std, seeds) | F1 revisit days | F1 first "
-        "visits | held-out F1 | forgetting | BWT | query % d1-3 / d4-6 / d7-9 | J / day |",
+        f"visits | held-out F1 | forgetting | BWT | query % {blocks} | J / day |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for m, r in out["methods"].items():

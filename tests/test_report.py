@@ -46,6 +46,21 @@ def test_table_one_numbers_on_known_rows():
     assert by["naive"]["train_sample_steps"] == 1800 and by["replay"]["train_sample_steps"] == 9000
 
 
+def test_query_share_columns_are_thirds_of_a_long_run():
+    from vlmvac.report import query_blocks, summary_json, table_one_rows
+
+    assert query_blocks(9) == query_blocks(2) == ((1, 3), (4, 6), (7, 9))
+    assert query_blocks(30) == ((1, 10), (11, 20), (21, 30))
+    assert query_blocks(10) == ((1, 3), (4, 7), (8, 10))
+    rows = [_row("replay", 0, d, 0.5, queries=60 if d <= 10 else 0) for d in range(1, 31)]
+    summary = summarize(rows, eval_days=(4, 30))
+    header, body = table_one_rows(summary)
+    assert header[2] == "F1 d4-30" and "query% d1-10" in header and "d21-30" in header
+    assert body[0][header.index("query% d1-10")] == 60.0 and body[0][header.index("d11-20")] == 0
+    got = summary_json(summary, [0], "large")["methods"]["replay"]
+    assert got["query_pct"] == [60.0, 0.0, 0.0] and got["query_pct_days"][2] == [21, 30]
+
+
 def test_render_writes_plots_and_says_when_empty(tmp_path):
     assert "no daily_metrics" in render(tmp_path)
     pool = Pool(tmp_path)

@@ -100,7 +100,7 @@ def table_one_markdown(summary: list[dict], window: tuple[int, int] = (4, 9)) ->
         "paper F1",
         "energy J/day",
     ]
-    header += ["query % d1-3", "d4-6", "d7-9", "forgetting", "holdout F1"]
+    header += [*report.query_headers(summary, "query % "), "forgetting", "holdout F1"]
     rows = [
         [
             s["method"],
@@ -110,21 +110,13 @@ def table_one_markdown(summary: list[dict], window: tuple[int, int] = (4, 9)) ->
             _pm(s["f1_paper_mean"], s["f1_paper_std"]),
             s["f1_paper_reported"],
             s["energy_j_per_day"],
-            s["query_pct_d1-3"],
-            s["query_pct_d4-6"],
-            s["query_pct_d7-9"],
+            *s["query_pct"],
             s["forgetting"],
             s["holdout_f1"],
         ]
         for s in summary
     ]
     return markdown_table(header, rows)
-
-
-def _window(rows: list[dict]) -> tuple[int, int]:
-    """The paper's days 4-9, or every day while fewer than 4 are done."""
-    last = max((r["day"] for r in rows), default=1)
-    return (4, 9) if last >= 4 else (1, last)
 
 
 def _plots_markdown(rows: list[dict]) -> str:
@@ -141,7 +133,7 @@ def _plots_markdown(rows: list[dict]) -> str:
 def day_markdown(storage: StoragePath | str, row: dict, plots: bool = True) -> str:
     """A day's page: its F1, query share and cost, Table I so far, and the plots so far."""
     rows = report.load_metrics(storage)
-    lo, hi = _window(rows)
+    lo, hi = report.eval_window(rows)
     summary = report.summarize(rows, eval_days=(lo, hi), holdout=report.load_holdout(storage))
     frames = row.get("frames") or 0
     share = 100.0 * row.get("queries", 0) / frames if frames else float("nan")
@@ -171,7 +163,7 @@ def final_markdown(storage: StoragePath | str, title: str) -> str:
     rows = report.load_metrics(storage)
     if not rows:
         return f"# {title}\n\nno daily_metrics under {storage}\n"
-    lo, hi = _window(rows)
+    lo, hi = report.eval_window(rows)
     summary = report.summarize(rows, eval_days=(lo, hi), holdout=report.load_holdout(storage))
     return (
         "\n\n".join(

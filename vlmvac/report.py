@@ -20,10 +20,27 @@ EVAL_DAYS = (4, 9)  # the paper's Table I window
 def eval_window(rows: list[dict], paper: tuple[int, int] = EVAL_DAYS) -> tuple[int, int]:
     """The days Table I averages: the paper's 4-9 for its 9 days, days 4 to the last for longer
     runs (the large world's 30), every day run so far before day 4."""
+    if not rows:
+        return (1, 1)
     first, last = min(r["day"] for r in rows), max(r["day"] for r in rows)
     if last < paper[0]:
         return (first, last)
     return (paper[0], max(paper[1], last))
+
+
+def query_blocks(last_day: int) -> tuple[tuple[int, int], ...]:
+    """The days each query-share column covers: the paper's 1-3, 4-6, 7-9 up to day 9, thirds of
+    a longer run (1-10, 11-20, 21-30 for the large world's 30 days)."""
+    if last_day <= BLOCKS[-1][1]:
+        return BLOCKS
+    cuts = [round(last_day * k / 3) for k in range(4)]
+    return tuple((cuts[k] + 1, cuts[k + 1]) for k in range(3))
+
+
+def query_headers(summary: list[dict], first: str = "query% ") -> list[str]:
+    """The query-share columns' headers: "query% d1-3", "d4-6", "d7-9" (or the run's thirds)."""
+    blocks = summary[0]["query_blocks"] if summary else BLOCKS
+    return [f"{first if k == 0 else ''}d{a}-{b}" for k, (a, b) in enumerate(blocks)]
 
 
 def window_words(days: tuple[int, int]) -> str:
@@ -91,6 +108,7 @@ def summarize(
     by_method: dict[str, list[dict]] = defaultdict(list)
     for r in rows:
         by_method[r["method"]].append(r)
+    query_days = query_blocks(max((r["day"] for r in rows), default=1))
     out = []
     for method, rs in by_method.items():
         seeds = sorted({r["seed"] for r in rs})
@@ -99,13 +117,12 @@ def summarize(
         f1p_per_seed = [_seed_mean(rs, s, "f1_paper", eval_days) for s in seeds]
         f1, f1_std = _mean_std(f1_per_seed)
         f1p, f1p_std = _mean_std(f1p_per_seed)
-        blocks = {}
-        for a, b in BLOCKS:
+        shares = []
+        for a, b in query_days:
             sel = [r for r in rs if a <= r["day"] <= b]
             frames = sum(r["frames"] for r in sel)
-            blocks[f"query_pct_d{a}-{b}"] = (
-                100.0 * sum(r["queries"] for r in sel) / frames if frames else float("nan")
-            )
+            shares.append(100.0 * sum(r["queries"] for r in sel) / frames if frames else np.nan)
+        blocks = {f"query_pct_d{a}-{b}": v for (a, b), v in zip(query_days, shares)}
         sources = sorted({r["energy_source"] for r in rs})
         runs = [cl[r] for r in sorted({r["run_id"] for r in rs}) if r in cl]
         out.append(
@@ -123,6 +140,9 @@ def summarize(
                 "energy_source": ",".join(sources),
                 "train_sample_steps": int(sum(r["train_sample_steps"] for r in rs) / len(seeds)),
                 "train_seconds": float(sum(r["train_seconds"] for r in rs) / len(seeds)),
+                "eval_days": tuple(eval_days),
+                "query_blocks": query_days,
+                "query_pct": shares,
                 **blocks,
                 "forgetting": _mean_std([c["forgetting"] for c in runs])[0],
                 "bwt": _mean_std([c["bwt"] for c in runs])[0],
@@ -152,16 +172,18 @@ def _fmt(c) -> str:
 
 
 def table_one(summary: list[dict]) -> str:
-    """The paper's Table I: mean F1 over the eval days, energy per day, query % per 3-day block."""
+    """The paper's Table I: mean F1 over the eval days, energy per day, query % per 3-day block
+    (per third of a run longer than 9 days)."""
     return format_table(*table_one_rows(summary))
 
 
 def table_one_rows(summary: list[dict]) -> tuple[list[str], list[list]]:
     """Table I's header and rows (see `table_one`)."""
+    lo, hi = summary[0]["eval_days"] if summary else EVAL_DAYS
     header = [
         "method",
         "seeds",
-        "F1 d4-9",
+        f"F1 d{lo}-{hi}",
         "+-std",
         "F1 paper-metric",
         "+-std",
@@ -170,9 +192,7 @@ def table_one_rows(summary: list[dict]) -> tuple[list[str], list[list]]:
         "source",
         "sample-steps",
         "train s",
-        "query% d1-3",
-        "d4-6",
-        "d7-9",
+        *query_headers(summary),
         "forgetting",
         "BWT",
         "holdout F1",
@@ -190,9 +210,7 @@ def table_one_rows(summary: list[dict]) -> tuple[list[str], list[list]]:
             s["energy_source"],
             s["train_sample_steps"],
             s["train_seconds"],
-            s["query_pct_d1-3"],
-            s["query_pct_d4-6"],
-            s["query_pct_d7-9"],
+            *s["query_pct"],
             s["forgetting"],
             s["bwt"],
             s["holdout_f1"],
@@ -432,7 +450,8 @@ def summary_json(summary: list[dict], seeds: list[int], protocol: str = "paper")
             "sample_steps": s["train_sample_steps"],
             "energy_j_per_day": clean(s["energy_j_per_day"]),
             "energy_source": s["energy_source"],
-            "query_pct": [clean(s[f"query_pct_d{a}-{b}"]) for a, b in BLOCKS],
+            "query_pct": [clean(v) for v in s["query_pct"]],
+            "query_pct_days": [list(b) for b in s["query_blocks"]],
             "forgetting": clean(s["forgetting"]),
             "bwt": clean(s["bwt"]),
             "holdout_f1": clean(s["holdout_f1"]),
