@@ -44,6 +44,7 @@ def cli(tree: Path, args: list[str], prefect_home: Path | None = None) -> float:
     temporary server on a database of its own under prefect_home); seconds it took."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     if prefect_home is not None:
+        prefect_home.mkdir(parents=True, exist_ok=True)  # Prefect makes its database, not this
         env["PREFECT_HOME"] = str(prefect_home)
     t0 = time.perf_counter()
     r = subprocess.run(
