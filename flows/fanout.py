@@ -1,18 +1,21 @@
 """Chains of days side by side: each chain (one run) runs its days once, in day order, on Dask.
 
 `run_chains` is what `backfill --workers K` and `fleet` share. With one worker and no Dask
-address every day runs in this process as before (no cluster is started). Otherwise each day of
-each chain is one `chain-day` task submitted through prefect-dask's `DaskTaskRunner`: to a
-`distributed.LocalCluster` of K workers (one thread each, torch on one thread) or to an existing
-scheduler at `dask_address`. Plain days (fleet) get worker processes; day flows (backfill) get
-worker threads in this process, as their many task runs go through its one Prefect client.
-A chain holds one worker thread from its first day to its last, as in a thread pool: day d+1 is
-submitted when day d is done (never after a day that failed or was not done), and a chain not
-started yet waits for a free thread, the longest (cumulative) first. Inside the
-task the day is an `operating-day` flow (a task per step: backfill) or, with day_flows=False, a
-plain `vlmvac.day.run_day` with the same artifacts and log line (fleet): on 2 cores the dozen
-task runs a day cost the temporary server more than the day's own work at small sizes
-(bench/fleet.py: 2 workers over 1, 1.1x with day flows, 1.6x without).
+address every day runs in this process as before (no cluster is started). Otherwise the chains
+are submitted through prefect-dask's `DaskTaskRunner`: to a `distributed.LocalCluster` of K
+workers (one thread each, torch on one thread) or to an existing scheduler at `dask_address`.
+A chain holds one worker thread from its first day to its last, as in a thread pool, and a chain
+not started yet waits for a free thread, the longest (cumulative) first.
+
+- Plain days (fleet): worker processes, and each day of a chain is one `chain-day` task
+  (`RUN-day-N`) running `vlmvac.day.run_day` with the day's artifacts and log line. Day d+1 is
+  submitted when day d is done, never after a day that failed or was not done. On 2 cores the
+  dozen task runs of a day flow cost the temporary server more than the day's own work at small
+  sizes (bench/fleet.py: 2 workers over 1, 1.1x with day flows, 1.6x without).
+- Day flows (backfill, `fleet --day-flows`): worker threads in this process, as their many task
+  runs go through its one Prefect client, and a run's days are one `chain` task (`RUN`) whose
+  days are `operating-day` flows (a task per step), each reported to the progress as it ends.
+  On `--dask-address` they are `chain-day` tasks, as plain days are.
 
 How the workers reach Prefect. With no PREFECT_API_URL the flow talks to the temporary server
 Prefect started in this process, and its settings say `api.url = None`. prefect-dask ships the
@@ -34,7 +37,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator
+import threading
+import uuid
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from prefect import get_run_logger, task
@@ -111,6 +116,28 @@ QUIET_DASK = {
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.scheduler.work-stealing": False,
 }
+
+
+# A run's days as one task (`chain`) report each day to the backfill that submitted them through
+# this registry: `chain` runs only on worker threads of that backfill's own process.
+_REPORTERS: dict[str, Callable[[dict], None]] = {}
+
+
+def chain(
+    config: dict, run_id: str, days: int, force: bool, reporter: str, day_flows: bool = True
+) -> None:
+    """Days 1..days of one run in order, each reported as it ends; stops after a day not done."""
+    report, prev = _REPORTERS[reporter], None
+    for day in range(1, days + 1):
+        prev = chain_day(config, run_id, day, force, prev, day_flows)
+        report(prev)
+        if prev["status"] == "failed":
+            return
+
+
+chain_task = task(
+    chain, name="chain", task_run_name="{run_id}", cache_policy=NO_CACHE, persist_result=False
+)
 
 
 def dask_runner(workers: int, address: str | None = None, processes: bool = True):
@@ -192,20 +219,37 @@ def _run_on_dask(
     logger = get_run_logger()
     # Cumulative trains on everything each night, so its runs are the longest: start them first.
     waiting = sorted(range(len(runs)), key=lambda i: runs[i].method != "cumulative")
+    index = {cfg.run_id: i for i, cfg in enumerate(runs)}
     outcomes, errors, where = {}, [], {}
+    lock = threading.Lock()
+
+    def record(out: dict) -> None:  # from the driver, or from a `chain` on a worker thread
+        with lock:
+            outcomes[index[out["run_id"]], out["day"]] = out
+        progress.day_done(out["run_id"], out["day"], out["row"])
+
     # Day flows (a dozen task runs a day) go through this process's own Prefect client from
     # in-process worker threads: from worker processes they cost the server more than the
-    # day's work on 2 cores (the demo took 1.7x as long). Plain days need no such care.
+    # day's work on 2 cores (the demo took 1.7x as long). There a run's days are one `chain`
+    # task, as in a thread pool: a `chain-day` task wrapping each `operating-day` flow cost
+    # the server a few more writes a day and the demo ~4%. Plain days need no such care and
+    # keep a task a day, so a killed worker process costs only its day.
+    whole_runs = day_flows and not address
+    reporter = uuid.uuid4().hex
     quiet = dask.config.set(QUIET_DASK) if not address else contextlib.nullcontext()
     with quiet, dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
         pending = as_completed(loop=runner.client.loop)
+        _REPORTERS[reporter] = record
 
         def submit(i: int, day: int, previous: dict | None) -> None:
             cfg = runs[i]
-            params = dict(config=cfg.to_dict(), run_id=cfg.run_id, day=day, force=force)
-            fut = runner.submit(
-                chain_day_task, parameters={**params, "previous": previous, "day_flows": day_flows}
-            )
+            params = dict(config=cfg.to_dict(), run_id=cfg.run_id, force=force, day_flows=day_flows)
+            if whole_runs:
+                params.update(days=days, reporter=reporter)
+                fut = runner.submit(chain_task, parameters=params)
+            else:
+                params.update(day=day, previous=previous)
+                fut = runner.submit(chain_day_task, parameters=params)
             where[fut.wrapped_future] = (fut, i, day)
             pending.add(fut.wrapped_future)
 
@@ -219,21 +263,24 @@ def _run_on_dask(
                 submit(waiting.pop(0), 1, None)
                 free -= 1
 
-        start_chains()
-        for done in pending:
-            fut, i, day = where.pop(done)
-            try:
-                out = fut.result()
-            except Exception as e:  # kept, raised once the other runs are done
-                logger.error("%s day %d: %s: %s", runs[i].run_id, day, type(e).__name__, e)
-                errors.append(e)
-                out = None
-            if out is not None:
-                outcomes[i, day] = out
-                progress.day_done(out["run_id"], out["day"], out["row"])
-            if out is not None and out["status"] in ("ran", "skipped") and day < days:
-                submit(i, day + 1, out)  # the chain keeps its thread
+        try:
             start_chains()
+            for done in pending:
+                fut, i, day = where.pop(done)
+                try:
+                    out = fut.result()
+                except Exception as e:  # kept, raised once the other runs are done
+                    name = runs[i].run_id if whole_runs else f"{runs[i].run_id} day {day}"
+                    logger.error("%s: %s: %s", name, type(e).__name__, e)
+                    errors.append(e)
+                    out = None
+                if out is not None and not whole_runs:
+                    record(out)
+                    if out["status"] in ("ran", "skipped") and day < days:
+                        submit(i, day + 1, out)  # the chain keeps its thread
+                start_chains()
+        finally:
+            _REPORTERS.pop(reporter, None)
         if not address and not day_flows:  # our worker processes exit next: flush them first
             try:
                 runner.client.run(_flush_prefect)
