@@ -6,7 +6,8 @@ python bench/fleet.py --frames-per-day 270 --epochs 6 --base pretrained --embedd
 python bench/fleet.py --robots 4 --days 1 --frames-per-day 20 --epochs 1    # a quick look
 
 Both sides run the `fleet` flow through prefect-dask against a LocalCluster this script starts
-(n workers, one thread each) and hands to the flow as --dask-address would, so both do the same
+(n workers, one thread each, with the quiet config of the clusters `--workers K` starts) and
+hands to the flow as --dask-address would, so both do the same
 work with the same one torch thread per day; cluster start-up is not timed. A one-robot,
 one-day fleet first warms Prefect's temporary server and the workers' imports. Each timed fleet
 writes a fresh storage folder. The load average (the machine may be shared) is printed too.
@@ -38,8 +39,9 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=1)
     a = p.parse_args()
 
+    import dask
     from distributed import LocalCluster
-    from vlmvac_flows.fanout import WORKER_ENV
+    from vlmvac_flows.fanout import QUIET_DASK, WORKER_ENV
     from vlmvac_flows.fleet import fleet
 
     from vlmvac.config import RunConfig
@@ -57,13 +59,16 @@ def main() -> None:
 
     def run(name: str, workers: int, robots: int, days: int) -> float:
         cfg = RunConfig(storage=root / name, **base)
-        with LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            dashboard_address=None,
-            silence_logs=40,
-            env=dict(WORKER_ENV),
-        ) as cluster:
+        with (
+            dask.config.set(QUIET_DASK),
+            LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                dashboard_address=None,
+                silence_logs=40,
+                env=dict(WORKER_ENV),
+            ) as cluster,
+        ):
             t0 = time.perf_counter()
             rows = fleet(cfg.to_dict(), robots, days, dask_address=cluster.scheduler_address)
             seconds = time.perf_counter() - t0

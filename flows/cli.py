@@ -301,6 +301,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="after each night write STORAGE/report/report.html and link it in a markdown "
         "artifact (RUN-html-report)",
     )
+    s.add_argument(
+        "--last-day",
+        type=positive,
+        default=None,
+        metavar="N",
+        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
+        "a night every firing)",
+    )
     add_run_options(s, skip=("days",))
     s.set_defaults(func=cmd_serve)
 
@@ -329,6 +337,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="deploy robots robot-0 ... robot-(N-1), one deployment each (default: the one "
         "robot of --robot-id)",
+    )
+    dp.add_argument(
+        "--last-day",
+        type=positive,
+        default=None,
+        metavar="N",
+        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
+        "a night every firing)",
     )
     add_run_options(dp, skip=("days",))
     dp.set_defaults(func=cmd_deploy)

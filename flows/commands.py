@@ -352,6 +352,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         args.port,
         start_server=not args.no_server,
         html=args.html,
+        last_day=args.last_day,
     )
     return 0
 
@@ -396,11 +397,19 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     from prefect.exceptions import PrefectHTTPStatusError
 
     print(f"Prefect API: {url}")
+    from vlmvac.student import ensure_base
+
+    # built here once, into the storage every worker reads, rather than by each worker's first
+    # night (its build lock holds only on one machine)
+    for base in dict.fromkeys(ensure_base(run, progress=sys.stderr.isatty()) for run in configs):
+        if base is not None:
+            print(f"pretrained base: {base}")
+    until = f" up to day {args.last_day}" if args.last_day else ""
     try:
         print(ensure_work_pool(args.pool))
         if cfg.teacher_fleet_limit:
             print(ensure_teacher_limit(cfg.teacher_fleet_limit, update=True))
-        for name, deployment_id in deploy_nightly(configs, args.pool, args.cron):
+        for name, deployment_id in deploy_nightly(configs, args.pool, args.cron, args.last_day):
             print(f"deployment {name} ({deployment_id}) on cron '{args.cron}' (UTC)")
     except (DeploymentApplyError, PrefectHTTPStatusError) as e:  # the server refused
         print(
@@ -409,7 +418,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
         return 1
     print(
         f"\n{len(configs)} robot(s), run(s) {', '.join(c.run_id for c in configs)}; each firing "
-        "runs the run's next unfinished day. Start workers on any machine with vlmvac "
+        f"runs the run's next unfinished day{until}. Start workers on any machine with vlmvac "
         f"installed and the storage {deployment_parameters(configs[0])['storage']} reachable:\n"
         f"  PREFECT_API_URL={url} prefect worker start --pool {args.pool}\n"
         f"Run a night now: prefect deployment run nightly/{configs[0].robot_id}"

@@ -192,13 +192,21 @@ def sweep_run(config: dict, method: str, seed: int, run_suffix: str = "") -> Run
 
 
 @flow(name="nightly", flow_run_name=_nightly_name)
-def nightly(config: RunConfigModel, html: bool = False) -> dict:
+def nightly(config: RunConfigModel, html: bool = False, last_day: int | None = None) -> dict:
     """The next unfinished day of a run: what the nightly deployment executes.
 
     html: also write STORAGE/report/report.html and link it in a markdown artifact.
+    last_day: once that day is done, a firing runs nothing and returns {run_id, finished} (None:
+    the run goes on every night).
     """
     cfg = run_config(config)
-    row = operating_day(cfg.to_dict(), next_day(cfg))
+    day = next_day(cfg)
+    if last_day is not None and day > last_day:
+        get_run_logger().info(
+            "run %s finished its last day (%d); nothing to do tonight", cfg.run_id, last_day
+        )
+        return {"run_id": cfg.run_id, "finished": last_day}
+    row = operating_day(cfg.to_dict(), day)
     if html:
         get_run_logger().info("HTML report: %s", publish_html(cfg))
     return row

@@ -99,8 +99,11 @@ def deployment_parameters(cfg: RunConfig) -> dict:
     return d
 
 
-def deploy_nightly(configs: list[RunConfig], pool: str, cron: str | None) -> list[tuple[str, str]]:
-    """Create or update deployment nightly/ROBOT of each run on `pool`: [(name, id)]."""
+def deploy_nightly(
+    configs: list[RunConfig], pool: str, cron: str | None, last_day: int | None = None
+) -> list[tuple[str, str]]:
+    """Create or update deployment nightly/ROBOT of each run on `pool`: [(name, id)]; past
+    last_day (None: never) a firing runs nothing."""
     from prefect.types.entrypoint import EntrypointType
 
     from .day import nightly
@@ -110,7 +113,7 @@ def deploy_nightly(configs: list[RunConfig], pool: str, cron: str | None) -> lis
         deployment = nightly.to_deployment(
             name=cfg.robot_id,
             cron=cron,
-            parameters={"config": deployment_parameters(cfg)},
+            parameters={"config": deployment_parameters(cfg), "last_day": last_day},
             tags=[*TAGS, cfg.robot_id],
             description=f"Robot {cfg.robot_id}'s nights: the next unfinished day of run "
             f"{cfg.run_id} each firing.",

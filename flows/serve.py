@@ -71,10 +71,16 @@ def start_prefect_server(port: int) -> subprocess.Popen:
 
 
 def serve_nightly(
-    cfg: RunConfig, name: str, cron: str, port: int, start_server: bool, html: bool = False
+    cfg: RunConfig,
+    name: str,
+    cron: str,
+    port: int,
+    start_server: bool,
+    html: bool = False,
+    last_day: int | None = None,
 ) -> None:
     """Serve `nightly` on `cron` for the run: each firing runs its next unfinished day (and,
-    with html, links the HTML report in an artifact)."""
+    with html, links the HTML report in an artifact); past last_day a firing runs nothing."""
     server = None
     if not os.environ.get("PREFECT_API_URL"):
         if start_server:
@@ -90,12 +96,13 @@ def serve_nightly(
             )
     from .day import nightly
 
+    until = f" up to day {last_day}" if last_day else ""
     print(
         f"serving deployment 'nightly/{name}' on cron '{cron}' for run {cfg.run_id}: "
-        "each firing runs the run's next unfinished day. Ctrl-C to stop."
+        f"each firing runs the run's next unfinished day{until}. Ctrl-C to stop."
     )
     try:
-        params = {"config": cfg.to_dict(), "html": html}
+        params = {"config": cfg.to_dict(), "html": html, "last_day": last_day}
         nightly.serve(name=name, cron=cron, parameters=params)
     finally:
         if server is not None:

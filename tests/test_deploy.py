@@ -91,10 +91,16 @@ def test_a_worker_runs_each_robots_night(prefect_server, worker, tmp_path, capsy
 
     storage = tmp_path / "storage"
     args = ["deploy", "--pool", "test-pool", "--robots", "2", "--teacher-fleet-limit", "2"]
+    args += ["--last-day", "5"]
+    tiny = [*TINY_ARGS[2:], "--base", "pretrained", "--pretrain-frames", "8"]
+    tiny += ["--pretrain-epochs", "1"]
     with prefect_api(prefect_server):
-        assert main([*args, "--storage", str(storage), *TINY_ARGS]) == 0
+        assert main([*args, "--storage", str(storage), *tiny]) == 0
         out = capsys.readouterr().out
         assert "work pool test-pool (process) created" in out
+        # the base is built once, by deploy, into the storage the workers read
+        (base,) = (storage / "base").glob("base-*.pt")
+        assert f"pretrained base: {base}" in out
         assert "prefect worker start --pool test-pool" in out
         start_worker, log = worker
         start_worker()
@@ -108,6 +114,7 @@ def test_a_worker_runs_each_robots_night(prefect_server, worker, tmp_path, capsy
                 assert d.entrypoint == "vlmvac_flows.day.nightly" and d.work_pool_name == pool.name
                 assert robot in d.tags and "vlmvac-nightly" in d.tags
                 assert d.parameters["config"]["robot_id"] == robot
+                assert d.parameters["last_day"] == 5
                 assert "config" in d.parameter_openapi_schema["properties"]  # the UI's form
                 runs[robot] = run_deployment(f"nightly/{robot}", timeout=0).id
             deadline = time.monotonic() + 240

@@ -30,7 +30,12 @@ def test_backfill_three_days_through_prefect(tmp_path):
     assert emb and all(len(e) == 384 for e in emb)
 
     with get_client(sync_client=True) as client:
-        names = {t.name.rsplit("-", 1)[0] for t in client.read_task_runs()}
+        task_runs = {t.name for t in client.read_task_runs()}
+        names = {t.rsplit("-", 1)[0] for t in task_runs}
+        progress = [a for a in client.read_artifacts() if (a.key or "").endswith("-progress")]
+    # each run's days are one chain task, and each day reached the progress as it ended
+    assert progress and progress[0].data == 100.0 and "6 of 6 run-days" in progress[0].description
+    assert {"replay-s0", "naive-s0"} <= task_runs
     steps = ["ingest", "gate", "query-teacher", "append-to-pool", "evaluate", "build-buffer"]
     steps += ["fine-tune", "evaluate-holdout"]
     for step in [*steps, "record-metrics"]:
@@ -156,3 +161,6 @@ def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
         md = client.read_artifacts()
     link = [a for a in md if a.key == "naive-s0-html-report"]
     assert link and page.resolve().as_uri() in link[-1].data
+    # past --last-day a firing runs nothing: no day 2 in the pool
+    assert nightly(cfg.to_dict(), last_day=1) == {"run_id": "naive-s0", "finished": 1}
+    assert sorted(r["day"] for r in Pool(tmp_path).read("daily_metrics").to_pylist()) == [1]

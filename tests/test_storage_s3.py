@@ -1,6 +1,7 @@
 """A whole backfill against moto's S3 server on loopback: nothing local, queries through fsspec."""
 
 import os
+import re
 
 import pytest
 from s3 import BUCKET, list_keys
@@ -55,6 +56,14 @@ def test_backfill_sql_and_report_on_s3(s3_storage, tmp_path, monkeypatch, capsys
     assert "Table I" in out and "replay" in out
     assert not list(tmp_path.iterdir())  # the plots went to the bucket too
     assert f"{prefix}/report/f1_per_day.png" in list_keys(os.environ["AWS_ENDPOINT_URL"], prefix)
+
+    # the HTML page reads its tables and the buffer's images from the bucket
+    page = tmp_path / "page" / "report.html"
+    assert main(["report", "--storage", s3_storage, "--no-plots", "--html", str(page)]) == 0
+    html = page.read_text()
+    assert html.lstrip().lower().startswith("<!doctype html") and 'data-method="replay"' in html
+    assert re.search(r'<figure style="width:\d+px"><img src="data:image/png;base64,', html)
+    assert not re.search(r'<figure style="width:\d+px"><figcaption>', html)  # no image missing
 
 
 def test_storage_urls_reach_the_config_and_backends(tmp_path):
