@@ -14,6 +14,7 @@ ratios compare each layout's fastest rep to `threads`. Prints one JSON line.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import subprocess
@@ -25,15 +26,22 @@ REPO = Path(__file__).resolve().parents[1]
 LAYOUTS = ("threads", "dask", "dask-quiet")
 
 
+@functools.cache
+def _frames(frames: int) -> list:
+    """The training frames (made once per process, before the clock starts)."""
+    from vlmvac.world import make_frames
+
+    return make_frames(0, "gray carpet", frames)
+
+
 def _train(frames: int, epochs: int, k: int) -> float:
     """Seconds to train one student (seed k) on `frames` frames for `epochs` epochs."""
     import torch
 
     from vlmvac.student import BuiltinStudent
-    from vlmvac.world import make_frames
 
     torch.set_num_threads(1)
-    fs = make_frames(0, "gray carpet", frames)
+    fs = _frames(frames)
     student = BuiltinStudent(image_size=128, seed=k, threads=1)
     t0 = time.perf_counter()
     student.fit([f.image for f in fs], [f.truth for f in fs], epochs=epochs, seed=k)
@@ -42,6 +50,7 @@ def _train(frames: int, epochs: int, k: int) -> float:
 
 def run_layout(layout: str, frames: int, epochs: int) -> float:
     """Wall seconds for two trainings side by side in `layout` (in this process)."""
+    _frames(frames)
     t0 = time.perf_counter()
     if layout == "threads":
         from concurrent.futures import ThreadPoolExecutor
@@ -76,7 +85,7 @@ def main() -> None:
         print(run_layout(a.layout, a.frames, a.epochs))
         return
     times: dict[str, list[float]] = {k: [] for k in LAYOUTS}
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}  # as the CLI runs: OMP_NUM_THREADS unset
     for n in range(a.reps):
         for layout in LAYOUTS if n % 2 == 0 else LAYOUTS[::-1]:
             args = [sys.executable, __file__, "--layout", layout]

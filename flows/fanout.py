@@ -103,11 +103,12 @@ chain_day_task = task(
 )
 
 
-# Dask's own monitoring, for clusters we start. Its worker profiler samples every thread's stack
-# each 10 ms and its memory monitor polls psutil each 100 ms, both holding the GIL the training
-# threads need between torch ops: two trainings side by side on in-process workers ran 10-15%
-# slower than in plain threads, and as fast with these off (bench/fanout.py). Work stealing has
-# nothing to do here: each worker thread holds one chain.
+# Dask's own monitoring, off on the clusters we start: nothing reads it (no dashboard), and its
+# worker profiler samples every thread's stack each 10 ms and its memory monitor polls psutil
+# each 100 ms, under the GIL the training threads need between torch ops. bench/fanout.py
+# measures two trainings side by side with and without it: 0.96-1.02x plain threads either way
+# on 2 cores, inside this machine's +-10% noise (a first run had shown 10-15%). Work stealing
+# has nothing to do here: each worker thread holds one chain.
 QUIET_DASK = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.system-monitor.gil.enabled": False,
