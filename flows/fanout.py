@@ -233,8 +233,8 @@ def _run_on_dask(
     # in-process worker threads: from worker processes they cost the server more than the
     # day's work on 2 cores (the demo took 1.7x as long). There a run's days are one `chain`
     # task, as in a thread pool: a `chain-day` task wrapping each `operating-day` flow cost
-    # the server a few more writes a day and the demo ~4%. Plain days need no such care and
-    # keep a task a day, so a killed worker process costs only its day.
+    # the server a few more writes a day (the demo 1.07x of before, 0.96x now). Plain days need
+    # no such care and keep a task a day, so a killed worker process costs only its day.
     whole_runs = day_flows and not address
     reporter = uuid.uuid4().hex
     quiet = dask.config.set(QUIET_DASK) if not address else contextlib.nullcontext()
