@@ -58,6 +58,19 @@ from .terminal import add_verbosity, configure
 DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
 
 
+def _nightly_options(p: argparse.ArgumentParser) -> None:
+    """What `serve` and `deploy` share: --last-day and every run option but --days."""
+    p.add_argument(
+        "--last-day",
+        type=positive,
+        default=None,
+        metavar="N",
+        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
+        "a night every firing)",
+    )
+    add_run_options(p, skip=("days",))
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser for every subcommand."""
     p = Parser(
@@ -301,15 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="after each night write STORAGE/report/report.html and link it in a markdown "
         "artifact (RUN-html-report)",
     )
-    s.add_argument(
-        "--last-day",
-        type=positive,
-        default=None,
-        metavar="N",
-        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
-        "a night every firing)",
-    )
-    add_run_options(s, skip=("days",))
+    _nightly_options(s)
     s.set_defaults(func=cmd_serve)
 
     from .deploy import __doc__ as deploy_doc
@@ -338,15 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="deploy robots robot-0 ... robot-(N-1), one deployment each (default: the one "
         "robot of --robot-id)",
     )
-    dp.add_argument(
-        "--last-day",
-        type=positive,
-        default=None,
-        metavar="N",
-        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
-        "a night every firing)",
-    )
-    add_run_options(dp, skip=("days",))
+    _nightly_options(dp)
     dp.set_defaults(func=cmd_deploy)
     for command in sub.choices.values():
         add_verbosity(command)
