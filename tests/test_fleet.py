@@ -55,6 +55,14 @@ def _expected(storage: str, robots: int, days: int) -> dict:
 @pytest.mark.usefixtures("prefect_harness")
 def test_fleet_runs_every_robot_day_once(fleet_storage):
     from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import (
+        ArtifactFilter,
+        ArtifactFilterKey,
+        FlowRunFilter,
+        FlowRunFilterName,
+        TaskRunFilter,
+        TaskRunFilterFlowRunId,
+    )
 
     from flows.cli import main
 
@@ -68,11 +76,15 @@ def test_fleet_runs_every_robot_day_once(fleet_storage):
     frames = Pool(fleet_storage).read("frames").to_pylist()
     assert Counter((f["run_id"], f["day"]) for f in frames) == {k: 14 for k in want}
 
-    with get_client(sync_client=True) as client:
-        fleets = [f for f in client.read_flow_runs() if f.name == "fleet-3r-2d"]
-        fleet = max(fleets, key=lambda f: f.created)  # this test's (the session shares a server)
-        tasks = {t.name: t for t in client.read_task_runs() if t.flow_run_id == fleet.id}
-        keys = {a.key for a in client.read_artifacts()}
+    with get_client(sync_client=True) as client:  # filtered: the session shares one server
+        named = FlowRunFilter(name=FlowRunFilterName(any_=["fleet-3r-2d"]))
+        fleet = max(client.read_flow_runs(flow_run_filter=named), key=lambda f: f.created)
+        of_it = TaskRunFilter(flow_run_id=TaskRunFilterFlowRunId(any_=[fleet.id]))
+        tasks = {t.name: t for t in client.read_task_runs(task_run_filter=of_it)}
+        wanted = [f"{run}-day-{day}-{kind}" for run, day in want for kind in ("metrics", "report")]
+        wanted += ["fleet-3r-2d-progress", "fleet-3r-2d-table-one"]
+        keyed = ArtifactFilter(key=ArtifactFilterKey(any_=wanted))
+        keys = {a.key for a in client.read_artifacts(artifact_filter=keyed)}
     assert fleet.state.is_completed()
     for run, day in want:  # each day's task ran on a Dask worker, against the same server
         assert tasks[f"{run}-day-{day}"].state.is_completed()

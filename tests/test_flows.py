@@ -1,21 +1,39 @@
 """End to end through Prefect: three short days of two runs side by side, then a backfill that skips them."""
 
 import json
+from datetime import datetime, timezone
 
 import pytest
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.filters import (
+    ArtifactFilter,
+    ArtifactFilterKey,
+    ArtifactFilterType,
+    TaskRunFilter,
+    TaskRunFilterStartTime,
+)
+from prefect.client.schemas.sorting import ArtifactSort
 from tiny import tiny_config
 
 from vlmvac.pool import Pool
 
 
+def progress_artifacts() -> list:
+    """The test server's progress artifacts, newest first."""
+    only = ArtifactFilter(type=ArtifactFilterType(any_=["progress"]))
+    with get_client(sync_client=True) as client:
+        return client.read_artifacts(artifact_filter=only, sort=ArtifactSort.CREATED_DESC)
+
+
 @pytest.mark.usefixtures("prefect_harness")
 def test_backfill_three_days_through_prefect(tmp_path):
-    from prefect.client.orchestration import get_client
 
     from flows.day import backfill
 
     # the real MiniLM model; epochs alone bound training, so the runs below can match exactly
     cfg = tiny_config(tmp_path, embedder="minilm", max_train_seconds=None).to_dict()
+    # the session's server holds other tests' runs too: look only at what this backfill made
+    earlier, since = {a.id for a in progress_artifacts()}, datetime.now(timezone.utc)
     rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
     assert [(r["run_id"], r["day"]) for r in rows] == [
         (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
@@ -29,12 +47,17 @@ def test_backfill_three_days_through_prefect(tmp_path):
     emb = pool.read("experiences", "status = 'ok'").column("embedding").to_pylist()
     assert emb and all(len(e) == 384 for e in emb)
 
+    ours = TaskRunFilter(start_time=TaskRunFilterStartTime(after_=since))
     with get_client(sync_client=True) as client:
-        task_runs = {t.name for t in client.read_task_runs()}
+        task_runs = {t.name for t in client.read_task_runs(task_run_filter=ours)}
         names = {t.rsplit("-", 1)[0] for t in task_runs}
-        progress = [a for a in client.read_artifacts() if (a.key or "").endswith("-progress")]
+    progress = [a for a in progress_artifacts() if a.id not in earlier]
     # each run's days are one chain task, and each day reached the progress as it ended
-    assert progress and progress[0].data == 100.0 and "6 of 6 run-days" in progress[0].description
+    assert (
+        len(progress) == 1
+        and progress[0].data == 100.0
+        and "6 of 6 run-days" in progress[0].description
+    )
     assert {"replay-s0", "naive-s0"} <= task_runs
     steps = ["ingest", "gate", "query-teacher", "append-to-pool", "evaluate", "build-buffer"]
     steps += ["fine-tune", "evaluate-holdout"]
@@ -149,8 +172,6 @@ def test_day_of_vision_replay_on_the_students_features(tmp_path, capsys):
 
 @pytest.mark.usefixtures("prefect_harness")
 def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
-    from prefect.client.orchestration import get_client
-
     from flows.day import nightly
 
     cfg = tiny_config(tmp_path, method="naive", holdout_frames=0)
@@ -158,9 +179,9 @@ def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
     page = tmp_path / "report" / "report.html"
     assert row["day"] == 1 and page.read_text().lstrip().lower().startswith("<!doctype html")
     with get_client(sync_client=True) as client:
-        md = client.read_artifacts()
-    link = [a for a in md if a.key == "naive-s0-html-report"]
-    assert link and page.resolve().as_uri() in link[-1].data
+        keyed = ArtifactFilter(key=ArtifactFilterKey(any_=["naive-s0-html-report"]))
+        link = client.read_artifacts(artifact_filter=keyed, sort=ArtifactSort.CREATED_DESC)
+    assert link and page.resolve().as_uri() in link[0].data
     # past --last-day a firing runs nothing: no day 2 in the pool
     assert nightly(cfg.to_dict(), last_day=1) == {"run_id": "naive-s0", "finished": 1}
     assert sorted(r["day"] for r in Pool(tmp_path).read("daily_metrics").to_pylist()) == [1]
