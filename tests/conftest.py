@@ -46,6 +46,26 @@ def drain_prefect_workers() -> None:
     EventsWorker.drain_all()
 
 
+def server_artifacts(keys: list[str] | None = None, kind: str | None = None) -> list:
+    """The current Prefect server's artifacts with these keys or of this type, newest first.
+
+    Filtered on the server: the session's server holds every test's, past its 200-row page."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import (
+        ArtifactFilter,
+        ArtifactFilterKey,
+        ArtifactFilterType,
+    )
+    from prefect.client.schemas.sorting import ArtifactSort
+
+    only = ArtifactFilter(
+        key=ArtifactFilterKey(any_=keys) if keys is not None else None,
+        type=ArtifactFilterType(any_=[kind]) if kind is not None else None,
+    )
+    with get_client(sync_client=True) as client:
+        return client.read_artifacts(artifact_filter=only, sort=ArtifactSort.CREATED_DESC)
+
+
 @contextlib.contextmanager
 def prefect_api(server: str):
     """This process's Prefect calls go to the real server at base URL `server` inside."""

@@ -54,10 +54,9 @@ def _expected(storage: str, robots: int, days: int) -> dict:
 
 @pytest.mark.usefixtures("prefect_harness")
 def test_fleet_runs_every_robot_day_once(fleet_storage):
+    from conftest import server_artifacts
     from prefect.client.orchestration import get_client
     from prefect.client.schemas.filters import (
-        ArtifactFilter,
-        ArtifactFilterKey,
         FlowRunFilter,
         FlowRunFilterName,
         TaskRunFilter,
@@ -81,10 +80,9 @@ def test_fleet_runs_every_robot_day_once(fleet_storage):
         fleet = max(client.read_flow_runs(flow_run_filter=named), key=lambda f: f.created)
         of_it = TaskRunFilter(flow_run_id=TaskRunFilterFlowRunId(any_=[fleet.id]))
         tasks = {t.name: t for t in client.read_task_runs(task_run_filter=of_it)}
-        wanted = [f"{run}-day-{day}-{kind}" for run, day in want for kind in ("metrics", "report")]
-        wanted += ["fleet-3r-2d-progress", "fleet-3r-2d-table-one"]
-        keyed = ArtifactFilter(key=ArtifactFilterKey(any_=wanted))
-        keys = {a.key for a in client.read_artifacts(artifact_filter=keyed)}
+    wanted = [f"{run}-day-{day}-{kind}" for run, day in want for kind in ("metrics", "report")]
+    wanted += ["fleet-3r-2d-progress", "fleet-3r-2d-table-one"]
+    keys = {a.key for a in server_artifacts(keys=wanted)}
     assert fleet.state.is_completed()
     for run, day in want:  # each day's task ran on a Dask worker, against the same server
         assert tasks[f"{run}-day-{day}"].state.is_completed()

@@ -4,36 +4,22 @@ import json
 from datetime import datetime, timezone
 
 import pytest
+from conftest import server_artifacts
 from prefect.client.orchestration import get_client
-from prefect.client.schemas.filters import (
-    ArtifactFilter,
-    ArtifactFilterKey,
-    ArtifactFilterType,
-    TaskRunFilter,
-    TaskRunFilterStartTime,
-)
-from prefect.client.schemas.sorting import ArtifactSort
+from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterStartTime
 from tiny import tiny_config
 
 from vlmvac.pool import Pool
 
 
-def progress_artifacts() -> list:
-    """The test server's progress artifacts, newest first."""
-    only = ArtifactFilter(type=ArtifactFilterType(any_=["progress"]))
-    with get_client(sync_client=True) as client:
-        return client.read_artifacts(artifact_filter=only, sort=ArtifactSort.CREATED_DESC)
-
-
 @pytest.mark.usefixtures("prefect_harness")
 def test_backfill_three_days_through_prefect(tmp_path):
-
     from flows.day import backfill
 
     # the real MiniLM model; epochs alone bound training, so the runs below can match exactly
     cfg = tiny_config(tmp_path, embedder="minilm", max_train_seconds=None).to_dict()
     # the session's server holds other tests' runs too: look only at what this backfill made
-    earlier, since = {a.id for a in progress_artifacts()}, datetime.now(timezone.utc)
+    earlier, since = {a.id for a in server_artifacts(kind="progress")}, datetime.now(timezone.utc)
     rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
     assert [(r["run_id"], r["day"]) for r in rows] == [
         (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
@@ -51,7 +37,7 @@ def test_backfill_three_days_through_prefect(tmp_path):
     with get_client(sync_client=True) as client:
         task_runs = {t.name for t in client.read_task_runs(task_run_filter=ours)}
         names = {t.rsplit("-", 1)[0] for t in task_runs}
-    progress = [a for a in progress_artifacts() if a.id not in earlier]
+    progress = [a for a in server_artifacts(kind="progress") if a.id not in earlier]
     # each run's days are one chain task, and each day reached the progress as it ended
     assert (
         len(progress) == 1
@@ -178,9 +164,7 @@ def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
     row = nightly(cfg.to_dict(), html=True)
     page = tmp_path / "report" / "report.html"
     assert row["day"] == 1 and page.read_text().lstrip().lower().startswith("<!doctype html")
-    with get_client(sync_client=True) as client:
-        keyed = ArtifactFilter(key=ArtifactFilterKey(any_=["naive-s0-html-report"]))
-        link = client.read_artifacts(artifact_filter=keyed, sort=ArtifactSort.CREATED_DESC)
+    link = server_artifacts(keys=["naive-s0-html-report"])
     assert link and page.resolve().as_uri() in link[0].data
     # past --last-day a firing runs nothing: no day 2 in the pool
     assert nightly(cfg.to_dict(), last_day=1) == {"run_id": "naive-s0", "finished": 1}
