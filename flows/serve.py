@@ -102,7 +102,9 @@ def serve_nightly(
     )
     try:
         params = {"config": cfg.to_dict(), "html": html, "last_day": last_day}
-        nightly.serve(name=name, cron=cron, parameters=params)
+        # one night at a time: a firing that comes while a night still runs waits for it, so
+        # two firings never pick the same unfinished day
+        nightly.serve(name=name, cron=cron, parameters=params, limit=1)
     finally:
         if server is not None:
             server.terminate()

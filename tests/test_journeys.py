@@ -65,8 +65,9 @@ def _wait_for(storage: Path, want: set, deadline_s: float, proc: subprocess.Pope
 
 @pytest.mark.slow
 def test_serve_fires_nights_on_a_real_server(prefect_server, tmp_path):
-    """`vlmvac serve --cron "* * * * *"` records day 1 within 3 minutes and day 2 after it, and
-    `prefect deployment run` with an edited config (the UI form's path) runs that config."""
+    """`vlmvac serve --cron "* * * * * */15"` (every 15 s: cron's optional seconds field) records
+    day 1 within 3 minutes and day 2 after it, and `prefect deployment run` with an edited config
+    (the UI form's path) runs that config."""
     storage = tmp_path / "served"
     env = {
         **os.environ,
@@ -75,7 +76,7 @@ def test_serve_fires_nights_on_a_real_server(prefect_server, tmp_path):
     }
     log = open(tmp_path / "serve.log", "w")  # noqa: SIM115  (closed below)
     exe = Path(sys.executable).with_name("vlmvac")
-    cmd = [str(exe), "serve", "--cron", "* * * * *", "--name", "journey", *TINY]
+    cmd = [str(exe), "serve", "--cron", "* * * * * */15", "--name", "journey", *TINY]
     proc = subprocess.Popen([*cmd, "--storage", str(storage)], env=env, stdout=log, stderr=log)
     try:
         edited = RunConfig.from_dict(
