@@ -192,6 +192,10 @@ def run_chains(
     A day whose teacher requests partly failed is not done, and its run stops there. A day that
     raised stops its run too; the first such error is raised once every other run has finished.
     """
+    if not force:
+        runs = _unfinished(runs, days, progress)
+        if not runs:  # all done: no cluster to start
+            return []
     if not parallel(workers, address):
         rows = []
         for cfg in runs:
@@ -204,6 +208,21 @@ def run_chains(
                 rows += [prev["row"]] if prev["row"] else []
         return rows
     return _run_on_dask(runs, days, force, progress, workers, address, day_flows)
+
+
+def _unfinished(runs: list[RunConfig], days: int, progress: Progress) -> list[RunConfig]:
+    """The runs with a day of 1..days not done; each finished run's days are told as skipped."""
+    left = []
+    for cfg in runs:
+        if not all(day_done(cfg, day) for day in range(1, days + 1)):
+            left.append(cfg)
+            continue
+        get_run_logger().info(
+            "%s days 1-%d already done, skipped (--force redoes them)", cfg.run_id, days
+        )
+        for day in range(1, days + 1):
+            progress.day_done(cfg.run_id, day, None)
+    return left
 
 
 def _run_on_dask(

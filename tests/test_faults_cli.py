@@ -168,10 +168,16 @@ def test_a_damaged_partition_is_refused_before_prefect_and_report_says_it_in_one
 def test_s3_storage_without_its_driver_is_one_line_for_every_command(
     argv: list[str], capsys, monkeypatch
 ) -> None:
+    import importlib
+
     from vlmvac import storage as storage_mod
 
     monkeypatch.setitem(sys.modules, "s3fs", None)  # import s3fs raises ImportError
     monkeypatch.setattr(storage_mod, "_FILESYSTEMS", {})
+    # fsspec keeps the s3fs class once an earlier test has loaded it
+    known = importlib.import_module("fsspec.registry")._registry
+    for protocol in ("s3", "s3a"):
+        monkeypatch.delitem(known, protocol, raising=False)
     with pytest.raises(SystemExit) as e:
         main([*argv, "--storage", "s3://bucket/prefix"])
     err = capsys.readouterr().err.strip()

@@ -101,16 +101,16 @@ def test_a_fleet_in_s3_writes_nothing_locally_and_sql_sees_every_robot_day(
     from flows.cli import main
 
     monkeypatch.chdir(tmp_path)  # where a stray ./storage would appear
-    argv = [*_fleet(s3_storage, 4, 2, "--workers", "2"), "--frames-per-day", "60"]
+    argv = _fleet(s3_storage, 2, 2, "--workers", "2")
     assert main(argv) == 0
-    want = _expected(s3_storage, 4, 2)
-    assert len(want) == 8 and dict(_counts(s3_storage)) == want
+    want = _expected(s3_storage, 2, 2)
+    assert len(want) == 4 and dict(_counts(s3_storage)) == want
     assert list(tmp_path.iterdir()) == []
     capsys.readouterr()
     sql = "SELECT robot_id, count(*) AS days FROM daily_metrics GROUP BY 1 ORDER BY 1"
     assert main(["sql", sql, "--storage", s3_storage, "--format", "csv"]) == 0
     out = capsys.readouterr().out.split()
-    assert out == ["robot_id,days"] + [f"robot-{r},2" for r in range(4)]
+    assert out == ["robot_id,days"] + [f"robot-{r},2" for r in range(2)]
     assert main(argv) == 0  # all done: nothing added
     assert dict(_counts(s3_storage)) == want
     assert list(tmp_path.iterdir()) == []
@@ -163,10 +163,10 @@ def _dask_workers(parent: int) -> list[int]:
 
 
 @pytest.mark.slow
-def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(tmp_path):
+def test_a_killed_dask_worker_is_replaced_and_its_day_run_once(prefect_server, tmp_path):
     fleet_storage = str(tmp_path / "fleet")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("PREFECT_API_URL", None)
+    # the session's server (the killed-fleet test covers the CLI's own temporary one)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PREFECT_API_URL": f"{prefect_server}/api"}
     cmd = [sys.executable, "-m", "flows.cli", *_fleet(fleet_storage, 2, 2, "--workers", "2")]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT

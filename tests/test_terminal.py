@@ -25,8 +25,9 @@ TINY += [
 ]
 
 
-def _day(storage: Path, *flags: str) -> subprocess.CompletedProcess:
+def _day(storage: Path, server: str, *flags: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_LOGGING")}
+    env["PREFECT_API_URL"] = f"{server}/api"  # the session's server: no temporary one a run
     cmd = [sys.executable, "-m", "flows.cli", "day", "--day", "1", *TINY, *flags]
     return subprocess.run(
         [*cmd, "--storage", str(storage)], cwd=ROOT, env=env, capture_output=True, text=True
@@ -34,13 +35,13 @@ def _day(storage: Path, *flags: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
-def test_prefect_state_lines_only_with_verbose(tmp_path):
-    quiet = _day(tmp_path / "a")
+def test_prefect_state_lines_only_with_verbose(prefect_server, tmp_path):
+    quiet = _day(tmp_path / "a", prefect_server)
     assert quiet.returncode == 0, quiet.stderr[-2000:]
     assert "'f1'" in quiet.stdout
     assert "Task run" not in quiet.stderr and "Finished in state" not in quiet.stderr
     assert "student fit" not in quiet.stderr  # no progress bars when piped
-    loud = _day(tmp_path / "b", "-v")
+    loud = _day(tmp_path / "b", prefect_server, "-v")
     assert loud.returncode == 0, loud.stderr[-2000:]
     assert "Finished in state Completed" in loud.stderr
 
