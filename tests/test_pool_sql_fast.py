@@ -148,3 +148,10 @@ def test_the_pool_reads_without_vlmvac_as_docs_pool_md_says(storage: Path, monke
     expected = [(run, day, 4) for run in ("naive-s0", "replay-s0") for day in (1, 2)]
     assert scope["rows"] == expected
     assert scope["table"].num_rows == 16 and scope["table"].column_names[0] == "run_id"
+
+
+def test_s3_scans_merge_column_reads_a_few_mib_apart() -> None:
+    fmt, _ = remote._format("frames")
+    scan = fmt.default_fragment_scan_options
+    # run_id and gate_score lie ~2.3 MB apart in a 100,000-row frames file: one GET, not two
+    assert scan.pre_buffer and scan.cache_options.hole_size_limit >= 4 << 20

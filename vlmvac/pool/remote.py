@@ -31,6 +31,12 @@ _FEW_VALUES = frozenset(
     ("robot_id", "run_id", "method", "room", "source", "status", "item", "action", "floor")
     + ("model", "prompt_version", "energy_source", "feature")
 )
+# Object storage answers small GETs in tens of milliseconds (AWS's S3 performance guide), so
+# a column chunk a few MiB past another is cheaper fetched in the same request: Arrow turns the
+# latency and a per-connection bandwidth (assumed 100 MiB/s) into how far apart two reads may be
+# and still be merged (5 MiB here, against 8 KiB by default).
+FIRST_BYTE_MS = 50
+BANDWIDTH_MIB_S = 100
 
 
 def _format(name: str) -> tuple[ds.ParquetFileFormat, pa.Schema]:
@@ -43,7 +49,10 @@ def _format(name: str) -> tuple[ds.ParquetFileFormat, pa.Schema]:
     ]
     dictionary = [f.name for f in fields if pa.types.is_dictionary(f.type)]
     options = ds.ParquetReadOptions(dictionary_columns=dictionary)
-    return ds.ParquetFileFormat(read_options=options), pa.schema(fields)
+    cache = pa.CacheOptions.from_network_metrics(FIRST_BYTE_MS, BANDWIDTH_MIB_S)
+    scan = ds.ParquetFragmentScanOptions(pre_buffer=True, cache_options=cache)
+    fmt = ds.ParquetFileFormat(read_options=options, default_fragment_scan_options=scan)
+    return fmt, pa.schema(fields)
 
 
 def list_prefix(fs: Any, prefix: str) -> list[Any]:
