@@ -77,8 +77,8 @@ if __name__ == "__main__":
     reproduce = ["reproduce", "--days", "1", "--seeds", "0", "--methods", "replay"]
     assert main([*reproduce, *tiny, "--storage", f"{storage}/r"]) == 0
 
-    def _deployment_only(self, name, **kw):
-        """serve as far as its deployment: the runner itself would wait for the cron."""
+    def _deployment_only(self, name, limit=None, **kw):
+        """serve as far as its deployment: the runner (and its `limit`) would wait for the cron."""
         self.to_deployment(name=name, **kw)
 
     Flow.serve = _deployment_only
