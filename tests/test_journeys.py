@@ -142,25 +142,29 @@ def test_pretrain_builds_the_base_once_then_shows_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_ablations_bench_runs_one_ablation(tmp_path):
+def test_the_ablations_bench_runs_one_ablation(prefect_server, tmp_path):
     """`python bench/ablations.py` with one ablation and a tiny backfill after `--`."""
     tiny = ["--days", "1", "--frames-per-day", "6", "--image-size", "64", "--epochs", "1"]
     tiny += ["--embedder", "tfidf", "--holdout-frames", "0", "--energy-idle-s", "0"]
     tiny += ["--pretrain-frames", "12", "--pretrain-epochs", "1", "--workers", "1"]
     cmd = [sys.executable, "bench/ablations.py", "--only", "gate-none", "--storage", str(tmp_path)]
-    ran = subprocess.run([*cmd, "--", *tiny], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    env = {**os.environ, "PREFECT_API_URL": f"{prefect_server}/api"}  # no temporary server a run
+    ran = subprocess.run(
+        [*cmd, "--", *tiny], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
     assert ran.returncode == 0, ran.stderr[-3000:]
     line = json.loads(ran.stdout.strip().splitlines()[-1])
     assert line["ablation"] == "gate-none" and set(line["methods"]) == {"replay", "naive"}
 
 
 @pytest.mark.slow
-def test_a_day_asks_an_openai_compatible_endpoint(tmp_path):
+def test_a_day_asks_an_openai_compatible_endpoint(prefect_server, tmp_path):
     """`vlmvac day --day 1 --teacher openai --teacher-base-url URL` (a local server, no key)."""
+    env = {"PREFECT_API_URL": f"{prefect_server}/api"}
     with OpenAIStub(default=Reply("crumbs, suck, 1, gray carpet")) as stub:
         url = ["--teacher-base-url", stub.base_url, "--grounder", "simulated"]
         ran = vlmvac("day", "--day", "1", "--teacher", "openai", *url, *TINY, "--storage",
-                     str(tmp_path))  # fmt: skip
+                     str(tmp_path), env=env)  # fmt: skip
     assert ran.returncode == 0, ran.stderr[-3000:]
     assert len(stub.requests) == 8  # every frame asked (the scratch student is unsure of all)
     rows = Pool(tmp_path).read("experiences").to_pylist()
