@@ -75,6 +75,13 @@ def test_the_papers_numbers_only_beside_the_papers_world():
     assert replay["f1_paper_metric"] == pytest.approx(0.45) and replay["f1"] == pytest.approx(0.55)
     assert "F1 reported" in table_one_rows(paper)[0] and "F1 reported" in paper.legend()
 
+    # a fleet's robots past robot-0 live in homes of their own: not the paper's numbers either
+    fleet = [{**r, "robot_id": "robot-1"} for r in _rows(9)] + _rows(9)
+    got = TableOne.build(fleet).to_json([0, 1])
+    assert got["protocol"] == "paper-fleet"
+    assert all("f1_reported" not in m for m in got["methods"].values())
+    assert TableOne.build([{**r, "robot_id": "robot-0"} for r in _rows(9)]).world == "paper"
+
     large = TableOne.build(_rows(30), world="large")
     got = large.to_json([0, 1])
     assert got["protocol"] == "large"
