@@ -15,13 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from vlmvac.analysis.forgetting import forgetting_by_run
+from vlmvac.config import DEFAULT_ROBOT
 
 BLOCKS = ((1, 3), (4, 6), (7, 9))
 # The paper's Table I (VLM-Vac, ICRA 2025): F1 over days 4-9 and the GPU energy relative to
 # cumulative learning (replay used 47% of its energy).
 PAPER_F1 = {"replay": 0.913, "cumulative": 0.930, "naive": 0.239}
 PAPER_WORLD = "paper"  # the only world whose runs the paper's numbers describe
-HOME_ROBOT = "robot-0"  # the one robot of the paper's world that lives in the paper's home
 FLEET_HOMES = "paper-fleet"  # the paper's world with other robots' homes in the table
 EVAL_DAYS = (4, 9)  # the paper's Table I window
 MISSING = "-"  # a cell with no value, in every rendering
@@ -272,8 +272,8 @@ class TableOne:
         forgetting and backward transfer from `holdout_metrics` rows (mean over runs) and the
         teacher's scorecard (`teacher_summary`, its name from `setups`: run id -> config)."""
         window = tuple(window or eval_window(metrics))
-        robots = {r.get("robot_id") or HOME_ROBOT for r in metrics}
-        if world == PAPER_WORLD and robots - {HOME_ROBOT}:
+        robots = {r.get("robot_id") or DEFAULT_ROBOT for r in metrics}
+        if world == PAPER_WORLD and robots - {DEFAULT_ROBOT}:
             world = FLEET_HOMES  # past robot-0, each robot lives in a home of its own draw
         cl = forgetting_by_run(holdout) if holdout else {}
         blocks = query_blocks(max((r["day"] for r in metrics), default=1))
