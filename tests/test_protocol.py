@@ -12,7 +12,7 @@ from vlmvac.pipeline.backends import build_backends, check
 from vlmvac.pool import Pool
 from vlmvac.sources.world import make_frames
 from vlmvac.student import BuiltinStudent, checkpoint_path, ensure_base, load_student, make_student
-from vlmvac.student.pretrain import PretrainSpec, base_key, base_path
+from vlmvac.student.pretrain import PretrainSpec, base_cost, base_key, base_path
 from vlmvac.types import AVOID, SUCK, Detections, Label
 
 # Equal epochs and no clock: the protocol's budget, on a tiny run.
@@ -151,6 +151,41 @@ def test_base_cache_key_and_reuse(tmp_path, monkeypatch):
     assert p1 == p2 == base_path(tmp_path, spec) and len(calls) == 1
     cost = pt.base_cost(p1)
     assert cost["sample_steps"] > 0 and cost["energy_source"] in ("nvml", "rapl", "estimate")
+
+
+def test_a_new_student_brings_its_own_base_recipe(tmp_path, monkeypatch):
+    """A student class registered with a `base_recipe()` gets its base built once, under its own
+    prefix and key; the built-in student's key is the one its cached bases already carry."""
+    from vlmvac.student import STUDENTS, BuiltinStudent, base_spec, ensure_base
+    from vlmvac.student.pretrain import BUILTIN_RECIPE, BaseRecipe
+
+    built = []
+
+    def build(spec, out, progress):
+        built.append(spec)
+        out.write_bytes(b"toy")
+        return {"seconds": 0.0, "energy_j": 0.0, "energy_source": "estimate"}
+
+    toy = BaseRecipe("toy", "toy-base", build, key_fields=lambda: {"student": "toy"})
+
+    class Toy(BuiltinStudent):
+        @classmethod
+        def base_recipe(cls):
+            return toy
+
+    class NoRecipe:
+        pass
+
+    monkeypatch.setitem(STUDENTS, "toy", Toy)
+    monkeypatch.setitem(STUDENTS, "norecipe", NoRecipe)
+    cfg = _cfg(tmp_path, student="toy")
+    first, again = ensure_base(cfg, log=lambda *_: None), ensure_base(cfg, log=lambda *_: None)
+    assert first == again and first.name.startswith("toy-base-") and len(built) == 1
+    assert base_cost(first)["student"] == "toy"
+    spec = base_spec(cfg)
+    assert base_key(spec, toy) != base_key(spec, BUILTIN_RECIPE) == base_key(spec)
+    with pytest.raises(ValueError, match="no pretraining recipe"):
+        ensure_base(_cfg(tmp_path, student="norecipe"))
 
 
 def _gray_student(n: int = 128, epochs: int = 10) -> BuiltinStudent:

@@ -61,8 +61,13 @@ def ensure_base(
     own = STUDENTS.trait(cfg.student, "takes_weights", False) and cfg.student_weights
     if cfg.base != "pretrained" or own:
         return None
-    spec = base_spec(cfg)
-    return ensure_pretrained(base_dir(cfg), spec, progress=progress, log=log, student=cfg.student)
+    recipe = getattr(STUDENTS[cfg.student], "base_recipe", None)
+    if recipe is None:
+        raise ValueError(
+            f"student {cfg.student!r} has no pretraining recipe (no `base_recipe`): run it with "
+            "--base scratch, or give it --student-weights"
+        )
+    return ensure_pretrained(base_dir(cfg), base_spec(cfg), progress, log, recipe())
 
 
 def make_student(cfg: RunConfig, cls: type[Student] | None = None) -> Student:

@@ -33,9 +33,6 @@ from vlmvac.student.model import STRIDE
 # Bump when the pretraining recipe changes: it is part of the cache key. 2: the category head's
 # initialisation is seeded too, so a base is the same from its seed in any process.
 PRETRAIN_VERSION = 2
-# The YOLOv8n base's recipe (`vlmvac.student.yolo_pretrain.pretrain_yolo`), in its key beside the student.
-YOLO_PRETRAIN_VERSION = 1
-STUDENTS = ("builtin", "yolov8n")
 _LOCK = threading.Lock()
 
 
@@ -53,27 +50,45 @@ class PretrainSpec:
     arch: dict = field(default_factory=dict)
 
 
-def base_key(spec: PretrainSpec, student: str = "builtin") -> str:
+@dataclass(frozen=True)
+class BaseRecipe:
+    """How one student's base is made: its name, file prefix, cache-key fields and builder.
+
+    A student class names its recipe in `base_recipe()`; `build(spec, out, progress)` writes
+    the base to `out` and returns its one-off cost (`TrainStats.cost`).
+    """
+
+    student: str
+    prefix: str
+    build: Callable[[PretrainSpec, Path, bool], dict]
+    key_fields: Callable[[], dict]
+
+
+def _build_builtin(spec: PretrainSpec, out: Path, progress: bool) -> dict:
+    d = pretrain(spec, progress=progress)
+    torch.save(d, out)
+    return d["cost"]
+
+
+BUILTIN_RECIPE = BaseRecipe(
+    "builtin", "base", _build_builtin, key_fields=lambda: {"recipe": PRETRAIN_VERSION}
+)
+
+
+def base_key(spec: PretrainSpec, recipe: BaseRecipe = BUILTIN_RECIPE) -> str:
     """A short content key of the spec, the pretraining world's and the recipe's versions."""
     from vlmvac.sources.world.pretrain import PRETRAIN_WORLD_VERSION
 
-    payload = {"spec": asdict(spec), "world": PRETRAIN_WORLD_VERSION, "recipe": PRETRAIN_VERSION}
-    if student != "builtin":  # the built-in student's keys stay what they were
-        from importlib.metadata import version
-
-        payload["student"] = student
-        payload["recipe"] = YOLO_PRETRAIN_VERSION
-        payload["ultralytics"] = version("ultralytics")
+    payload = {"spec": asdict(spec), "world": PRETRAIN_WORLD_VERSION, **recipe.key_fields()}
     blob = json.dumps(payload, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
 def base_path(
-    cache_dir: str | Path | RemotePath, spec: PretrainSpec, student: str = "builtin"
+    cache_dir: str | Path | RemotePath, spec: PretrainSpec, recipe: BaseRecipe = BUILTIN_RECIPE
 ) -> StoragePath:
-    """Where the base of `student` for `spec` lives (or will live) under cache_dir."""
-    prefix = "base" if student == "builtin" else f"{student}-base"
-    return location(cache_dir) / f"{prefix}-{base_key(spec, student)}.pt"
+    """Where the base that `recipe` makes for `spec` lives (or will live) under cache_dir."""
+    return location(cache_dir) / f"{recipe.prefix}-{base_key(spec, recipe)}.pt"
 
 
 class _CategoryHead:
@@ -168,14 +183,14 @@ def pretrain(spec: PretrainSpec, progress: bool = False, threads: int | None = N
 
 
 def _ensure_remote_base(
-    cache_dir: RemotePath, spec: PretrainSpec, progress: bool, log: Callable, student: str
+    cache_dir: RemotePath, spec: PretrainSpec, progress: bool, log: Callable, recipe: BaseRecipe
 ) -> Path:
     """A local copy (in the system temp dir) of the base stored under the remote `cache_dir`;
     built locally and uploaded (with its cost file) when the bucket has none yet."""
-    remote = base_path(cache_dir, spec, student)
+    remote = base_path(cache_dir, spec, recipe)
     tag = hashlib.sha256(str(cache_dir).encode()).hexdigest()[:12]
     local_dir = Path(tempfile.gettempdir()) / f"vlmvac-base-{tag}"
-    local = base_path(local_dir, spec, student)
+    local = base_path(local_dir, spec, recipe)
     if local.exists():
         return local
     local_dir.mkdir(parents=True, exist_ok=True)
@@ -186,7 +201,7 @@ def _ensure_remote_base(
             local.with_suffix(".json").write_bytes(remote.with_suffix(".json").read_bytes())
         tmp.replace(local)
         return local
-    ensure_base(local_dir, spec, progress=progress, log=log, student=student)
+    ensure_base(local_dir, spec, progress=progress, log=log, recipe=recipe)
     remote.fs.put_file(str(local), remote.path)
     info = local.with_suffix(".json")
     if info.exists():
@@ -194,33 +209,20 @@ def _ensure_remote_base(
     return local
 
 
-def _build(spec: PretrainSpec, student: str, tmp: Path, progress: bool) -> dict:
-    """Pretrain the base of `student` into tmp; returns its cost and key."""
-    if student == "yolov8n":
-        from vlmvac.student.yolo_pretrain import pretrain_yolo
-
-        return {**pretrain_yolo(spec, tmp, progress=progress), "key": base_key(spec, student)}
-    d = pretrain(spec, progress=progress)
-    torch.save(d, tmp)
-    return {**d["cost"], "key": d["key"]}
-
-
 def ensure_base(
     cache_dir: str | Path | RemotePath,
     spec: PretrainSpec,
     progress: bool = False,
     log=print,
-    student: str = "builtin",
+    recipe: BaseRecipe = BUILTIN_RECIPE,
 ) -> Path:
-    """The cached base of `student` for `spec`, pretrained first if missing (one builder at a
-    time). A base under an s3:// `cache_dir` is kept there and used through a local copy.
+    """The cached base that `recipe` makes for `spec`, pretrained first if missing (one builder
+    at a time). A base under an s3:// `cache_dir` is kept there and used through a local copy.
     """
-    if student not in STUDENTS:
-        raise ValueError(f"no pretrained base for student {student!r}; one of {STUDENTS}")
     cache_dir = location(cache_dir)
     if isinstance(cache_dir, RemotePath):
-        return _ensure_remote_base(cache_dir, spec, progress, log, student)
-    path = base_path(cache_dir, spec, student)
+        return _ensure_remote_base(cache_dir, spec, progress, log, recipe)
+    path = base_path(cache_dir, spec, recipe)
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -229,13 +231,14 @@ def ensure_base(
         if path.exists():
             return path
         log(
-            f"pretraining the {student} student's base {path.name} ({spec.frames} frames x "
+            f"pretraining the {recipe.student} student's base {path.name} ({spec.frames} frames x "
             f"{spec.epochs} epochs on the pretraining world; once, then cached)"
         )
         tmp = path.with_name(f"{path.stem}.{threading.get_ident()}.partial")
-        info = _build(spec, student, tmp, progress)
+        info = recipe.build(spec, tmp, progress)
         tmp.replace(path)
-        info = {**info, "student": student, "spec": asdict(spec)}
+        info = {**info, "key": base_key(spec, recipe), "student": recipe.student}
+        info["spec"] = asdict(spec)
         info["created_at"] = datetime.now(timezone.utc).isoformat()
         path.with_suffix(".json").write_text(json.dumps(info, indent=1))
         log(

@@ -8,17 +8,19 @@ from typing import Any
 
 from vlmvac.metrics.energy import EnergyMeter
 from vlmvac.sources.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
+from vlmvac.student.pretrain import BaseRecipe
 from vlmvac.student.yolo import YoloStudent
 from vlmvac.tools.export import export_yolo
+
+# Bump when this recipe changes: it is part of the base's cache key.
+YOLO_PRETRAIN_VERSION = 1
 
 
 def pretrain_yolo(spec: Any, out: Path, progress: bool = False) -> dict:
     """Train YOLOv8n from yolov8n.yaml on the pretraining world's categories, then give it a new
     2-class head and save it to `out` (the COCO weights' analogue); returns its cost.
 
-    `spec` is a `vlmvac.student.pretrain.PretrainSpec`, which imports this module to build a
-    YOLOv8n base (so it is not imported back, not even for its type).
-    """
+    `spec` is a `vlmvac.student.pretrain.PretrainSpec`."""
     frames = make_pretrain_frames(spec.seed, spec.frames, spec.image_size)
     labels = [f.label(by_category=True) for f in frames]
     # pretraining is from random init by design: no warning about it
@@ -34,3 +36,16 @@ def pretrain_yolo(spec: Any, out: Path, progress: bool = False) -> dict:
     student.model = student._fresh_head(student.model, seed=spec.seed)
     student.save(out)
     return stats.cost(spec.frames, meter)
+
+
+def _key_fields() -> dict:
+    from importlib.metadata import version
+
+    return {
+        "student": "yolov8n",
+        "recipe": YOLO_PRETRAIN_VERSION,
+        "ultralytics": version("ultralytics"),
+    }
+
+
+YOLO_RECIPE = BaseRecipe("yolov8n", "yolov8n-base", pretrain_yolo, key_fields=_key_fields)
