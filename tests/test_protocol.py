@@ -154,9 +154,9 @@ def test_base_cache_key_and_reuse(tmp_path, monkeypatch):
 
 
 def test_a_new_student_brings_its_own_base_recipe(tmp_path, monkeypatch):
-    """A student class registered with a `base_recipe()` gets its base built once, under its own
-    prefix and key; the built-in student's key is the one its cached bases already carry."""
-    from vlmvac.student import STUDENTS, BuiltinStudent, base_spec, ensure_base
+    """A student registered with a recipe in BASES gets its base built once, under its own prefix
+    and key; a student with none is told how to run without one."""
+    from vlmvac.student import BASES, STUDENTS, BuiltinStudent, base_spec, ensure_base
     from vlmvac.student.pretrain import BUILTIN_RECIPE, BaseRecipe
 
     built = []
@@ -168,16 +168,9 @@ def test_a_new_student_brings_its_own_base_recipe(tmp_path, monkeypatch):
 
     toy = BaseRecipe("toy", "toy-base", build, key_fields=lambda: {"student": "toy"})
 
-    class Toy(BuiltinStudent):
-        @classmethod
-        def base_recipe(cls):
-            return toy
-
-    class NoRecipe:
-        pass
-
-    monkeypatch.setitem(STUDENTS, "toy", Toy)
-    monkeypatch.setitem(STUDENTS, "norecipe", NoRecipe)
+    monkeypatch.setitem(STUDENTS, "toy", BuiltinStudent)
+    monkeypatch.setitem(BASES, "toy", toy)
+    monkeypatch.setitem(STUDENTS, "norecipe", BuiltinStudent)
     cfg = _cfg(tmp_path, student="toy")
     first, again = ensure_base(cfg, log=lambda *_: None), ensure_base(cfg, log=lambda *_: None)
     assert first == again and first.name.startswith("toy-base-") and len(built) == 1

@@ -17,12 +17,14 @@ from vlmvac.storage import (
 )
 from vlmvac.student.base import Student
 from vlmvac.student.builtin import BuiltinStudent
-from vlmvac.student.pretrain import PretrainSpec
+from vlmvac.student.pretrain import BUILTIN_RECIPE, BaseRecipe, PretrainSpec
 from vlmvac.student.pretrain import ensure_base as ensure_pretrained
 from vlmvac.student.train import TrainStats
 from vlmvac.student.yolo import YoloStudent
+from vlmvac.student.yolo_pretrain import YOLO_RECIPE
 
 __all__ = [
+    "BASES",
     "STUDENTS",
     "BuiltinStudent",
     "Student",
@@ -39,6 +41,11 @@ __all__ = [
 # A student is its class (`from_config`, `load`, `config_problem`); YoloStudent loads ultralytics
 # only when one is made.
 STUDENTS: Registry[type[Student]] = Registry("student", builtin=BuiltinStudent, yolov8n=YoloStudent)
+# How each student's pretrained base is made (a student without one runs from --base scratch or
+# its --student-weights).
+BASES: Registry[BaseRecipe] = Registry(
+    "pretrained base", builtin=BUILTIN_RECIPE, yolov8n=YOLO_RECIPE
+)
 
 
 def base_spec(cfg: RunConfig) -> PretrainSpec:
@@ -61,13 +68,12 @@ def ensure_base(
     own = STUDENTS.trait(cfg.student, "takes_weights", False) and cfg.student_weights
     if cfg.base != "pretrained" or own:
         return None
-    recipe = getattr(STUDENTS[cfg.student], "base_recipe", None)
-    if recipe is None:
+    if cfg.student not in BASES:
         raise ValueError(
-            f"student {cfg.student!r} has no pretraining recipe (no `base_recipe`): run it with "
-            "--base scratch, or give it --student-weights"
+            f"student {cfg.student!r} has no pretraining recipe in BASES: run it with --base "
+            "scratch, or give it --student-weights"
         )
-    return ensure_pretrained(base_dir(cfg), base_spec(cfg), progress, log, recipe())
+    return ensure_pretrained(base_dir(cfg), base_spec(cfg), progress, log, BASES[cfg.student])
 
 
 def make_student(cfg: RunConfig, cls: type[Student] | None = None) -> Student:

@@ -21,9 +21,8 @@ class Student(Protocol):
     `from_config` makes the base student a run starts from (on its pretrained `base`, None:
     none); `load` reads what `save` wrote. A student may also have `detect(images) ->
     (detections, familiarity)` for the gate, `config_problem(cfg) -> (field, why) | None` for
-    settings it cannot run with, `base_recipe() -> BaseRecipe` (vlmvac.student.pretrain) for how
-    its pretrained base is made, and `takes_weights = True` when `--student-weights` replaces
-    its pretrained base.
+    settings it cannot run with, and `takes_weights = True` when `--student-weights` replaces
+    its pretrained base. How its pretrained base is made is a `BaseRecipe` in `BASES`.
     """
 
     image_size: int

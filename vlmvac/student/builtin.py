@@ -30,7 +30,6 @@ from vlmvac.types import AVOID, SUCK, Detections, Label
 
 if TYPE_CHECKING:
     from vlmvac.config import RunConfig
-    from vlmvac.student.pretrain import BaseRecipe
 
 FORMAT_VERSION = 2
 FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
@@ -54,13 +53,6 @@ def default_input_size(image_size: int) -> int:
 
 class BuiltinStudent:
     """Centre-heatmap detector for avoid items plus a frame-level suck head, Platt-calibrated."""
-
-    @classmethod
-    def base_recipe(cls) -> BaseRecipe:
-        """How this student's pretrained base is made (`vlmvac.student.pretrain`)."""
-        from vlmvac.student.pretrain import BUILTIN_RECIPE
-
-        return BUILTIN_RECIPE
 
     def __init__(
         self,

@@ -54,7 +54,7 @@ class PretrainSpec:
 class BaseRecipe:
     """How one student's base is made: its name, file prefix, cache-key fields and builder.
 
-    A student class names its recipe in `base_recipe()`; `build(spec, out, progress)` writes
+    Registered by student name in `vlmvac.student.BASES`; `build(spec, out, progress)` writes
     the base to `out` and returns its one-off cost (`TrainStats.cost`).
     """
 

@@ -28,7 +28,6 @@ from vlmvac.types import CLASS_NAMES, Detections, Label
 
 if TYPE_CHECKING:
     from vlmvac.config import RunConfig
-    from vlmvac.student.pretrain import BaseRecipe
 
 log = logging.getLogger(__name__)
 
@@ -43,13 +42,6 @@ class YoloStudent:
     """YOLOv8n (ultralytics) behind the BuiltinStudent interface: predict, fit, save, load."""
 
     takes_weights = True  # --student-weights replaces the pretrained base
-
-    @classmethod
-    def base_recipe(cls) -> BaseRecipe:
-        """How this student's pretrained base is made (`vlmvac.student.yolo_pretrain`)."""
-        from vlmvac.student.yolo_pretrain import YOLO_RECIPE
-
-        return YOLO_RECIPE
 
     def __init__(
         self,

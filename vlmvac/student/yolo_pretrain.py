@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 from vlmvac.metrics.energy import EnergyMeter
-from vlmvac.sources.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
 from vlmvac.student.pretrain import BaseRecipe
 from vlmvac.student.yolo import YoloStudent
 from vlmvac.tools.export import export_yolo
@@ -21,6 +20,9 @@ def pretrain_yolo(spec: Any, out: Path, progress: bool = False) -> dict:
     2-class head and save it to `out` (the COCO weights' analogue); returns its cost.
 
     `spec` is a `vlmvac.student.pretrain.PretrainSpec`."""
+    # the pretraining world loads only when a base is built, not with every `vlmvac.student`
+    from vlmvac.sources.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
+
     frames = make_pretrain_frames(spec.seed, spec.frames, spec.image_size)
     labels = [f.label(by_category=True) for f in frames]
     # pretraining is from random init by design: no warning about it
