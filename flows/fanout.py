@@ -125,12 +125,18 @@ QUIET_DASK = {
 
 
 def run_chain(
-    config: dict, run_id: str, days: int, force: bool, progress: Progress, day_flows: bool = True
+    config: dict,
+    run_id: str,
+    days: int,
+    force: bool,
+    progress: Progress,
+    day_flows: bool = True,
+    first: int = 1,
 ) -> list[dict]:
-    """Days 1..days of one run in order, each told to `progress` as it ends; stops after a day
-    not done. Runs on a worker thread of the flow's own process (`progress` is the flow's)."""
+    """Days first..days of one run in order, each told to `progress` as it ends; stops after a
+    day not done. Runs on a worker thread of the flow's own process (`progress` is the flow's)."""
     outs, prev = [], None
-    for day in range(1, days + 1):
+    for day in range(first, days + 1):
         prev = chain_day(config, run_id, day, force, prev, day_flows, progress)
         progress.day_done(run_id, day, prev["row"])
         outs.append(prev)
@@ -192,41 +198,49 @@ def run_chains(
     A day whose teacher requests partly failed is not done, and its run stops there. A day that
     raised stops its run too; the first such error is raised once every other run has finished.
     """
+    firsts = [1] * len(runs)
     if not force:
-        runs = _unfinished(runs, days, progress)
+        runs, firsts = _unfinished(runs, days, progress)
         if not runs:  # all done: no cluster to start
             return []
     if not parallel(workers, address):
         rows = []
-        for cfg in runs:
+        for cfg, first in zip(runs, firsts):
             prev = None
-            for day in range(1, days + 1):
+            for day in range(first, days + 1):
                 prev = chain_day(cfg.to_dict(), cfg.run_id, day, force, prev, day_flows, progress)
                 if prev["status"] == "blocked":
                     break
                 progress.day_done(cfg.run_id, day, prev["row"])
                 rows += [prev["row"]] if prev["row"] else []
         return rows
-    return _run_on_dask(runs, days, force, progress, workers, address, day_flows)
+    return _run_on_dask(runs, firsts, days, force, progress, workers, address, day_flows)
 
 
-def _unfinished(runs: list[RunConfig], days: int, progress: Progress) -> list[RunConfig]:
-    """The runs with a day of 1..days not done; each finished run's days are told as skipped."""
-    left = []
+def _unfinished(
+    runs: list[RunConfig], days: int, progress: Progress
+) -> tuple[list[RunConfig], list[int]]:
+    """The runs with a day of 1..days not done, and each one's first such day; the done days
+    before it are told as skipped, so a chain starts where its run stopped."""
+    left, firsts = [], []
     for cfg in runs:
-        if not all(day_done(cfg, day) for day in range(1, days + 1)):
-            left.append(cfg)
-            continue
-        get_run_logger().info(
-            "%s days 1-%d already done, skipped (--force redoes them)", cfg.run_id, days
-        )
-        for day in range(1, days + 1):
+        first = next((d for d in range(1, days + 1) if not day_done(cfg, d)), None)
+        done = days if first is None else first - 1
+        if done:
+            get_run_logger().info(
+                "%s days 1-%d already done, skipped (--force redoes them)", cfg.run_id, done
+            )
+        for day in range(1, done + 1):
             progress.day_done(cfg.run_id, day, None)
-    return left
+        if first is not None:
+            left.append(cfg)
+            firsts.append(first)
+    return left, firsts
 
 
 def _run_on_dask(
     runs: list[RunConfig],
+    firsts: list[int],
     days: int,
     force: bool,
     progress: Progress,
@@ -267,7 +281,7 @@ def _run_on_dask(
             params = dict(config=cfg.to_dict(), run_id=cfg.run_id, force=force, day_flows=day_flows)
             params.update(progress=progress)  # pickled as a reference (flows/progress.py)
             if whole_runs:
-                params.update(days=days)
+                params.update(days=days, first=day)
                 fut = runner.submit(chain_task, parameters=params)
             else:
                 params.update(day=day, previous=previous)
@@ -282,7 +296,8 @@ def _run_on_dask(
             # finish last, alone.
             free = _threads(runner.client, workers, address) - len(where)
             while waiting and free > 0:
-                submit(waiting.pop(0), 1, None)
+                i = waiting.pop(0)
+                submit(i, firsts[i], None)
                 free -= 1
 
         start_chains()
