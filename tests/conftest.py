@@ -20,11 +20,12 @@ import flows  # noqa: E402, F401
 pytest_plugins = ["fixtures.faults"]
 
 
-@pytest.fixture
-def prefect_harness(prefect_server):
-    """In-process flows against the session's real Prefect server: one server a session, so
-    its cold start (8-25 s here) and its background services are paid once."""
-    with prefect_api(prefect_server):
+@pytest.fixture(scope="session")
+def prefect_harness():
+    """One temporary Prefect server for the whole session (cold start is 8-20 s here)."""
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
         yield
 
 
