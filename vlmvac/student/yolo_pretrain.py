@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any
 
 from vlmvac.metrics.energy import EnergyMeter
-from vlmvac.student.pretrain import BaseRecipe
+from vlmvac.student.pretrain import BaseRecipe, PretrainSpec
 from vlmvac.student.yolo import YoloStudent
 from vlmvac.tools.export import export_yolo
 
@@ -15,11 +14,9 @@ from vlmvac.tools.export import export_yolo
 YOLO_PRETRAIN_VERSION = 1
 
 
-def pretrain_yolo(spec: Any, out: Path, progress: bool = False) -> dict:
+def pretrain_yolo(spec: PretrainSpec, out: Path, progress: bool = False) -> dict:
     """Train YOLOv8n from yolov8n.yaml on the pretraining world's categories, then give it a new
-    2-class head and save it to `out` (the COCO weights' analogue); returns its cost.
-
-    `spec` is a `vlmvac.student.pretrain.PretrainSpec`."""
+    2-class head and save it to `out` (the COCO weights' analogue); returns its cost."""
     # the pretraining world loads only when a base is built, not with every `vlmvac.student`
     from vlmvac.sources.world.pretrain import PRETRAIN_CATEGORIES, make_pretrain_frames
 
