@@ -53,7 +53,9 @@ def main() -> None:
         t0 = time.perf_counter()
         with contextlib.ExitStack() as stack:
             if not with_ui:
-                stack.enter_context(mock.patch.object(flow_day, "publish_day", lambda *a: None))
+                stack.enter_context(
+                    mock.patch.object(flow_day, "publish_day", lambda *a, **kw: None)
+                )
                 stack.enter_context(
                     mock.patch.object(flow_backfill, "ProgressArtifact", NoProgress)
                 )

@@ -26,13 +26,13 @@ from vlmvac.config import RunConfig
 from vlmvac.storage import is_remote, write_bytes
 
 
-def publish_day(cfg: RunConfig, row: dict) -> None:
-    """The day's table and markdown artifacts, keyed by run and day."""
+def publish_day(cfg: RunConfig, row: dict, plots: bool = True) -> None:
+    """The day's table and markdown artifacts, keyed by run and day (`plots`: with the plots)."""
     keys, title = day_keys(cfg.run_id, row["day"]), f"{cfg.run_id} day {row['day']}"
     try:
         create_table_artifact(day_table(row), key=keys["table"], description=f"{title}: metrics")
         create_markdown_artifact(
-            day_markdown(cfg.storage, row),
+            day_markdown(cfg.storage, row, plots=plots),
             key=keys["markdown"],
             description=f"{title}: F1, query share, cost and Table I so far",
         )

@@ -39,6 +39,7 @@ from .commands import (
 from .commands_pool import cmd_migrate, cmd_report, cmd_sql
 from .errors import clear_errors, no_traceback
 from .options import (
+    NO_PLOTS_HELP,
     PER_RUN,
     Parser,
     add_run_options,
@@ -107,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--force", action="store_true", help="redo days that already finished")
     add_workers(d)
-    d.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    d.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
     add_run_options(d, skip=(*PER_RUN, "days"), epochs=DEMO_EPOCHS)
     d.set_defaults(func=cmd_demo, protocol="demo")
 
@@ -191,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run each day as an operating-day flow with a task per step, as backfill does "
         "(default: one task a day through the library, with the same artifacts and logs)",
     )
-    f.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    f.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
     add_run_options(f, skip=(*PER_RUN, "robot_id"))
     f.set_defaults(func=cmd_fleet)
 

@@ -22,7 +22,7 @@ def cmd_backfill(args: argparse.Namespace) -> int:
     cfg, t0 = args.config, time.perf_counter()
     total = len(args.methods) * len(args.seeds) * cfg.days
     _base_first(args)
-    with runs_progress(total, getattr(args, "progress", False)) as progress:
+    with runs_progress(total, getattr(args, "progress", False), not args.no_plots) as progress:
         run = (cfg.days, args.methods, args.seeds, args.force, args.workers)
         rows = backfill(cfg.to_dict(), *run, progress=progress)
     print_report(cfg.storage, not args.no_plots)
@@ -41,7 +41,8 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     _base_first(args)
     runs = fleet_runs(cfg.to_dict(), args.robots, args.methods)
     robots = {r.run_id: r.robot_id for r in runs}
-    with fleet_progress(robots, cfg.days, getattr(args, "progress", False)) as progress:
+    bars = getattr(args, "progress", False)
+    with fleet_progress(robots, cfg.days, bars, not args.no_plots) as progress:
         rows = fleet(
             cfg.to_dict(),
             args.robots,
@@ -125,7 +126,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     _base_first(args)
     total = (len(methods) + sum(map(len, sweep.values()))) * len(args.seeds) * cfg.days
-    with runs_progress(total, getattr(args, "progress", False)) as progress:
+    with runs_progress(total, getattr(args, "progress", False), not args.no_plots) as progress:
         run = (args.seeds, args.force, args.workers)
         ran = backfill(base, cfg.days, methods, *run, progress=progress)
         for b, ms in sweep.items():

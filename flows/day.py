@@ -118,7 +118,8 @@ def day_flow(
     evaluate -> buffer -> fine-tune -> evaluate holdout -> record metrics.
 
     restart: this is day 1 of redoing every day, so changed settings replace the stored ones.
-    progress: whether the day draws its own bars (none when not given).
+    progress: whether the day draws its own bars (none when not given) and its artifact's plots
+    (drawn when not given).
     """
     cfg = run_config(config)
     bars = progress is not None and progress.bars
@@ -132,7 +133,7 @@ def day_flow(
     trained = fine_tune.with_options(timeout_seconds=cfg.fine_tune_timeout_s)(d, buf, gated.student)
     evaluate_holdout(d, trained)
     row = record_metrics(d, ing, counts, scores, trained)
-    _published(cfg, row)
+    _published(cfg, row, progress)
     return row
 
 
@@ -144,13 +145,13 @@ def day_in_task(
     cfg = run_config(config)
     bars = progress is not None and progress.bars
     row = Day.run(cfg, day, day_backends(cfg, day), progress=bars, restart=restart)
-    _published(cfg, row)
+    _published(cfg, row, progress)
     return row
 
 
-def _published(cfg: RunConfig, row: dict) -> None:
-    """The day's artifacts and its summary log line."""
-    publish_day(cfg, row)
+def _published(cfg: RunConfig, row: dict, progress: Progress | None) -> None:
+    """The day's artifacts (with plots unless `progress` says none) and its summary log line."""
+    publish_day(cfg, row, plots=progress is None or progress.plots)
     _log_day(cfg, row)
 
 

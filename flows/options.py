@@ -378,6 +378,10 @@ def method_list(s: str) -> list[str]:
     return names
 
 
+# --no-plots of the commands that run days: a day's artifact plots cost about 1 s a day here.
+NO_PLOTS_HELP = "draw no plots: no PNG files at the end, none in each day's Prefect artifact"
+
+
 def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
     """Options of the commands that run several runs side by side."""
     p.add_argument(
@@ -388,7 +392,7 @@ def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
     )
     p.add_argument("--force", action="store_true", help="redo days that already finished")
     add_workers(p)
-    p.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    p.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
 
 
 def check_dask_address(address: str, timeout_s: float = 3.0) -> str | None:

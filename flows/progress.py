@@ -1,6 +1,7 @@
 """The progress of a backfill or a fleet: one object the CLI hands to the flow, down to each day.
 
-It says whether each day draws its own bars (epochs, teacher queries) and hands every finished
+It says whether each day draws its own bars (epochs, teacher queries) and the plots in its Prefect
+artifact, and hands every finished
 day to its listeners: the terminal's bars (`flows.terminal`) and the flow's Prefect progress
 artifact (`flows.artifacts.ProgressArtifact`).
 
@@ -27,14 +28,18 @@ _LIVE: weakref.WeakValueDictionary[str, Progress] = weakref.WeakValueDictionary(
 
 
 class Progress:
-    """Whether days draw their own bars, and who hears of each day as it ends (thread-safe)."""
+    """Whether days draw their own bars and artifact plots, and who hears of each day as it ends
+    (thread-safe)."""
 
     # slots: Prefect stores a flow's parameters as JSON where it can, and this object's repr
     # where it cannot; without a __dict__ it is always the repr
-    __slots__ = ("__weakref__", "_key", "_listeners", "_lock", "bars")
+    __slots__ = ("__weakref__", "_key", "_listeners", "_lock", "bars", "plots")
 
-    def __init__(self, bars: bool = False, listeners: Iterable[DayListener] = ()):
+    def __init__(
+        self, bars: bool = False, listeners: Iterable[DayListener] = (), plots: bool = True
+    ):
         self.bars = bars
+        self.plots = plots  # off, a day's artifact skips its plots (about 1 s a day on 2 cores)
         self._listeners = list(listeners)
         self._lock = threading.Lock()
         self._key = uuid.uuid4().hex
@@ -57,13 +62,14 @@ class Progress:
             for listen in self._listeners:
                 listen(run_id, day, row)
 
-    def __reduce__(self) -> tuple[Callable[[str], Progress], tuple[str]]:
-        return _find, (self._key,)
+    def __reduce__(self) -> tuple[Callable[[str, bool], Progress], tuple[str, bool]]:
+        return _find, (self._key, self.plots)
 
     def __repr__(self) -> str:
-        return f"Progress(bars={self.bars}, listeners={len(self._listeners)})"
+        return f"Progress(bars={self.bars}, plots={self.plots}, listeners={len(self._listeners)})"
 
 
-def _find(key: str) -> Progress:
-    """The Progress `key` names when it lives in this process, else a quiet one."""
-    return _LIVE.get(key) or Progress()
+def _find(key: str, plots: bool = True) -> Progress:
+    """The Progress `key` names when it lives in this process, else a quiet one (its plots
+    setting kept: a day on another process draws what the command asked for)."""
+    return _LIVE.get(key) or Progress(plots=plots)

@@ -52,11 +52,12 @@ def configure(args: argparse.Namespace) -> bool:
 
 
 @contextmanager
-def runs_progress(total: int, enabled: bool) -> Iterator[Progress]:
+def runs_progress(total: int, enabled: bool, plots: bool = True) -> Iterator[Progress]:
     """The Progress of a backfill: on a terminal, a runs x days bar on stderr (days skipped as
-    done count too) and each day's own bars (epochs, teacher queries)."""
+    done count too) and each day's own bars (epochs, teacher queries); `plots`: days draw their
+    artifact's plots."""
     if not enabled:
-        yield Progress()
+        yield Progress(plots=plots)
         return
     bar = tqdm(total=total, desc="run-days", unit="day", position=0, dynamic_ncols=True)
 
@@ -66,17 +67,19 @@ def runs_progress(total: int, enabled: bool) -> Iterator[Progress]:
         bar.update(1)
 
     try:
-        yield Progress(bars=True, listeners=[listen])
+        yield Progress(bars=True, listeners=[listen], plots=plots)
     finally:
         bar.close()
 
 
 @contextmanager
-def fleet_progress(robots: dict[str, str], days: int, enabled: bool) -> Iterator[Progress]:
+def fleet_progress(
+    robots: dict[str, str], days: int, enabled: bool, plots: bool = True
+) -> Iterator[Progress]:
     """The Progress of a fleet: on a terminal, one bar per robot (its runs x days) on stderr;
-    `robots` maps run id to robot."""
+    `robots` maps run id to robot; `plots`: days draw their artifact's plots."""
     if not enabled:
-        yield Progress()
+        yield Progress(plots=plots)
         return
     per = Counter(robots.values())
     bars = {
@@ -94,7 +97,7 @@ def fleet_progress(robots: dict[str, str], days: int, enabled: bool) -> Iterator
         bar.update(1)
 
     try:
-        yield Progress(listeners=[listen])
+        yield Progress(listeners=[listen], plots=plots)
     finally:
         for bar in bars.values():
             bar.close()

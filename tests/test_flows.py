@@ -177,9 +177,28 @@ def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
     assert sorted(r["day"] for r in Pool(tmp_path).read("daily_metrics").to_pylist()) == [1]
 
 
+@pytest.mark.slow
+@pytest.mark.usefixtures("prefect_harness")
+def test_no_plots_leaves_the_plots_out_of_each_days_artifact(tmp_path, capsys):
+    """`vlmvac backfill --no-plots`: no PNG files, and each day's markdown artifact says that its
+    plots are off instead of drawing them (with plots: tests/test_prefect_ui.py)."""
+    from flows.cli import main
+
+    tiny = ["--frames-per-day", "6", "--image-size", "64", "--epochs", "1", "--embedder", "tfidf"]
+    tiny += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0"]
+    argv = ["backfill", "--days", "1", "--methods", "naive", "--workers", "1", *tiny]
+    assert main([*argv, "--no-plots", "--storage", str(tmp_path)]) == 0
+    md = server_artifacts(keys=["naive-s0-day-1-report"])[0]  # newest: this test's
+    assert "naive-s0 day 1" in md.data and "Table I so far" in md.data
+    assert "data:image/png" not in md.data and "Plots off for this run" in md.data
+    assert not list((tmp_path / "report").glob("*.png"))  # the report's PNG files
+    assert "plots:" not in capsys.readouterr().out
+
+
 def test_a_progress_is_itself_in_its_own_process_and_quiet_in_another():
     """Dask pickles task parameters even for worker threads: the flow's Progress must come back
-    as itself there, and as one that draws and tells nothing in a worker process."""
+    as itself there, and in a worker process as one that draws no bars and tells nothing, but
+    keeps the command's plots setting."""
     import pickle
     import subprocess
     import sys
@@ -188,7 +207,7 @@ def test_a_progress_is_itself_in_its_own_process_and_quiet_in_another():
     from flows.progress import Progress
 
     heard: list[tuple] = []
-    progress = Progress(bars=True, listeners=[lambda *a: heard.append(a)])
+    progress = Progress(bars=True, listeners=[lambda *a: heard.append(a)], plots=False)
     back = pickle.loads(pickle.dumps(progress))
     assert back is progress
     back.day_done("replay-s0", 1, {"f1": 0.5})
@@ -207,4 +226,9 @@ def test_a_progress_is_itself_in_its_own_process_and_quiet_in_another():
         [sys.executable, "-c", code], input=pickle.dumps(progress), capture_output=True, cwd=root
     )
     assert out.returncode == 0, out.stderr.decode()[-2000:]
-    assert out.stdout.decode().split() == ["False", "Progress(bars=False,", "listeners=0)"]
+    assert out.stdout.decode().split() == [
+        "False",
+        "Progress(bars=False,",
+        "plots=False,",
+        "listeners=0)",
+    ]

@@ -145,6 +145,8 @@ def day_markdown(storage: StoragePath | str, row: dict, plots: bool = True) -> s
     ]
     if plots:
         parts += ["## Per day", _plots_markdown(rows)]
+    else:
+        parts += [f"Plots off for this run (`--no-plots`): `vlmvac report --storage {storage}`."]
     return "\n\n".join(parts) + "\n"
 
 
