@@ -95,35 +95,22 @@ def test_fleet_runs_every_robot_day_once(fleet_storage):
 
 
 @pytest.mark.slow
-def test_a_fleet_in_s3_writes_nothing_locally_and_sql_sees_every_robot_day(
-    s3_storage, tmp_path, monkeypatch, capsys
+@pytest.mark.parametrize("fleet_storage", ["s3"], indirect=True)
+def test_killed_fleet_resumes_without_duplicates_or_losses(
+    fleet_storage, tmp_path, monkeypatch, capsys
 ):
+    """A fleet on S3, SIGKILLed mid-way, resumes: every robot-day once, each day's frames once;
+    the CLI's own temporary server, as a user's run has. It writes nothing where it runs, `sql`
+    sees every robot-day, and a re-run of the finished fleet adds nothing."""
     from flows.cli import main
 
-    monkeypatch.chdir(tmp_path)  # where a stray ./storage would appear
-    argv = _fleet(s3_storage, 2, 2, "--workers", "2")
-    assert main(argv) == 0
-    want = _expected(s3_storage, 2, 2)
-    assert len(want) == 4 and dict(_counts(s3_storage)) == want
-    assert list(tmp_path.iterdir()) == []
-    capsys.readouterr()
-    sql = "SELECT robot_id, count(*) AS days FROM daily_metrics GROUP BY 1 ORDER BY 1"
-    assert main(["sql", sql, "--storage", s3_storage, "--format", "csv"]) == 0
-    out = capsys.readouterr().out.split()
-    assert out == ["robot_id,days"] + [f"robot-{r},2" for r in range(2)]
-    assert main(argv) == 0  # all done: nothing added
-    assert dict(_counts(s3_storage)) == want
-    assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("fleet_storage", ["s3"], indirect=True)
-def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
+    here = tmp_path / "cwd"  # where a stray ./storage would appear
+    here.mkdir()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("PREFECT_API_URL", None)  # the CLI's own temporary server, as a user's run has
+    env.pop("PREFECT_API_URL", None)
     cmd = [sys.executable, "-m", "flows.cli", *_fleet(fleet_storage, 2, 2, "--workers", "2")]
     proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        cmd, cwd=here, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:
@@ -138,7 +125,7 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
     assert 1 <= sum(done.values()) < 4 and max(done.values()) == 1
     time.sleep(6)  # the reaper stops the killed command's Dask workers and server
 
-    again = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    again = subprocess.run(cmd, cwd=here, env=env, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     want = _expected(fleet_storage, 2, 2)
     assert dict(_counts(fleet_storage)) == want
@@ -146,6 +133,17 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(fleet_storage):
     assert Counter((f["run_id"], f["day"]) for f in frames) == {k: 14 for k in want}
     assert len({f["frame_id"] for f in frames}) == len(frames)
     assert f"{sum(want.values()) - sum(done.values())} day(s) ran" in again.stdout
+    assert list(here.iterdir()) == []
+
+    monkeypatch.chdir(here)
+    capsys.readouterr()
+    sql = "SELECT robot_id, count(*) AS days FROM daily_metrics GROUP BY 1 ORDER BY 1"
+    assert main(["sql", sql, "--storage", fleet_storage, "--format", "csv"]) == 0
+    out = capsys.readouterr().out.split()
+    assert out == ["robot_id,days"] + [f"robot-{r},2" for r in range(2)]
+    assert main(cmd[3:]) == 0  # all done: nothing added
+    assert dict(_counts(fleet_storage)) == want
+    assert list(here.iterdir()) == []
 
 
 def _dask_workers(parent: int) -> list[int]:
