@@ -16,12 +16,14 @@ from vlmvac.pool import Pool
 @pytest.mark.usefixtures("prefect_harness")
 def test_backfill_three_days_through_prefect(tmp_path):
     from flows.backfill import backfill
+    from flows.progress import Progress
 
     # the real MiniLM model; epochs alone bound training, so the runs below can match exactly
     cfg = tiny_config(tmp_path, embedder="minilm", max_train_seconds=None).to_dict()
+    quiet = Progress(plots=False)  # the day artifacts' plots: tests/test_prefect_ui.py
     # the session's server holds other tests' runs too: look only at what this backfill made
     earlier, since = {a.id for a in server_artifacts(kind="progress")}, datetime.now(timezone.utc)
-    rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2)
+    rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2, progress=quiet)
     assert [(r["run_id"], r["day"]) for r in rows] == [
         (run, d) for run in ("replay-s0", "naive-s0") for d in (1, 2, 3)
     ]
@@ -55,7 +57,10 @@ def test_backfill_three_days_through_prefect(tmp_path):
     assert all(t == [s.replace("-", "_") for s in steps] for t in timed)
 
     # a second backfill finds every day done: nothing reruns, nothing duplicates
-    assert backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2) == []
+    assert (
+        backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2, progress=quiet)
+        == []
+    )
     assert pool.read("daily_metrics").num_rows == 6
     assert pool.read("frames").num_rows == 6 * 14
 
@@ -63,7 +68,7 @@ def test_backfill_three_days_through_prefect(tmp_path):
     import torch
 
     alone = {**cfg, "storage": str(tmp_path / "alone")}
-    backfill(alone, days=3, methods=["replay", "naive"], seeds=[0], workers=1)
+    backfill(alone, days=3, methods=["replay", "naive"], seeds=[0], workers=1, progress=quiet)
     for run in ("replay-s0", "naive-s0"):
         for d in (1, 2, 3):
             a, b = (
