@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import prefect_api
+from conftest import prefect_api, server_artifacts
 from test_browser import CHROMIUM, _leaves_loopback, browser, open_offline  # noqa: F401
 from tiny import tiny_config
 
@@ -27,17 +27,19 @@ def server(prefect_server):
 @pytest.fixture(scope="module")
 def backfilled(server, tmp_path_factory):
     """A 2-day replay backfill run against the server: (server URL, its artifacts)."""
-    from prefect.client.orchestration import get_client
-
     from flows.backfill import backfill
 
     over = json.loads(os.environ.get("VLMVAC_UI_RUN") or "{}")
     days = over.pop("days", 2)
     cfg = tiny_config(tmp_path_factory.mktemp("storage"), **{"holdout_frames": 4, **over})
+    keys = [
+        f"replay-s0-day-{d}-{kind}" for d in range(1, days + 1) for kind in ("metrics", "report")
+    ]
+    keys += [f"backfill-replay-s0-{days}d-{kind}" for kind in ("progress", "table-one")]
     with prefect_api(server):
         rows = backfill(cfg.to_dict(), days=days, methods=["replay"], seeds=[0])
-        with get_client(sync_client=True) as client:
-            artifacts = client.read_artifacts()
+        # newest first, one per key: the session's server holds other tests' runs of these keys
+        artifacts = list({a.key: a for a in reversed(server_artifacts(keys))}.values())
     assert [r["day"] for r in rows] == list(range(1, days + 1))
     return server, artifacts, days
 
