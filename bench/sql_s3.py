@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args(argv)
     lines = []
-    with tempfile.TemporaryDirectory() as tmp, moto_server() as endpoint:
+    with tempfile.TemporaryDirectory() as tmp, moto_server(process=False) as endpoint:
         make_bucket(endpoint)
         env = {**os.environ, **environment(endpoint)}
         os.environ.update(environment(endpoint))
