@@ -123,7 +123,7 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(
     proc.stdout.close()
     done = _counts(fleet_storage)
     assert 1 <= sum(done.values()) < 4 and max(done.values()) == 1
-    time.sleep(6)  # the reaper stops the killed command's Dask workers and server
+    _wait_reaped(proc.pid)  # the killed command's Dask workers and server, by its watchdog
 
     again = subprocess.run(cmd, cwd=here, env=env, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
@@ -144,6 +144,25 @@ def test_killed_fleet_resumes_without_duplicates_or_losses(
     assert main(cmd[3:]) == 0  # all done: nothing added
     assert dict(_counts(fleet_storage)) == want
     assert list(here.iterdir()) == []
+
+
+def _wait_reaped(pid: int, deadline_s: float = 30) -> None:
+    """Wait until no process carries the reaper's marker of command `pid` (flows/reaper.py)."""
+    from flows.reaper import ENV
+
+    needle, end = f"{ENV}={pid}-".encode(), time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        left = []
+        for other in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                env = Path(f"/proc/{other}/environ").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            left += [other for v in env if v.startswith(needle)]
+        if not left:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"processes of the killed command {pid} outlived it: {left}")
 
 
 def _dask_workers(parent: int) -> list[int]:
