@@ -1,9 +1,8 @@
 """The progress of a backfill or a fleet: one object the CLI hands to the flow, down to each day.
 
 It says whether each day draws its own bars (epochs, teacher queries) and the plots in its Prefect
-artifact, and hands every finished
-day to its listeners: the terminal's bars (`flows.terminal`) and the flow's Prefect progress
-artifact (`flows.artifacts.ProgressArtifact`).
+artifact, and hands every finished day to its listeners: the terminal's bars (`flows.terminal`)
+and the flow's Prefect progress artifact (`flows.artifacts.ProgressArtifact`).
 
 Dask pickles a task's parameters even for worker threads in this process, so a Progress pickles
 as a reference to itself: unpickled in the process that made it, it is that same object (a
