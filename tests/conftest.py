@@ -8,6 +8,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+from pathlib import Path
 
 # Before anything imports prefect or torch; `flows` sets the rest of the offline environment.
 os.environ["PREFECT_HOME"] = tempfile.mkdtemp(prefix="vlmvac-prefect-")
@@ -107,6 +108,27 @@ def prefect_server(tmp_path_factory):
     finally:
         stop_process(proc)
         log.close()
+
+
+@pytest.fixture(scope="session")
+def _migrated_prefect_home(tmp_path_factory):
+    """A PREFECT_HOME with its database migrated, once a session (about 10 s)."""
+    home = tmp_path_factory.mktemp("prefect-home")
+    env = {**os.environ, "PREFECT_HOME": str(home)}
+    env.pop("PREFECT_API_URL", None)
+    cmd = [sys.executable, "-m", "prefect", "server", "database", "upgrade", "-y"]
+    ran = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert ran.returncode == 0, ran.stdout[-2000:] + ran.stderr[-2000:]
+    return home
+
+
+@pytest.fixture
+def fresh_prefect_home(_migrated_prefect_home, tmp_path):
+    """A PREFECT_HOME of the test's own, for a command's temporary server: a copy of a migrated
+    one, so that server boots in 6-7 s instead of 12-13 s with the migrations."""
+    import shutil
+
+    return Path(shutil.copytree(_migrated_prefect_home, tmp_path / "prefect"))
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 30) -> None:

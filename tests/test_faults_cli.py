@@ -82,9 +82,11 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
-def test_killing_a_backfill_reaps_its_temporary_prefect_server(tmp_path: Path, sig) -> None:
+def test_killing_a_backfill_reaps_its_temporary_prefect_server(
+    tmp_path: Path, fresh_prefect_home: Path, sig
+) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-    env.update(PREFECT_HOME=str(tmp_path / "prefect"), PYTHONPATH=str(REPO))
+    env.update(PREFECT_HOME=str(fresh_prefect_home), PYTHONPATH=str(REPO))
     argv = [sys.executable, "-m", "flows.cli", "backfill", "--methods", "naive", "--days", "3"]
     argv += ["--storage", str(tmp_path / "store"), "--base", "scratch", "--epochs", "1"]
     proc = subprocess.Popen(

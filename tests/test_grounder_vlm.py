@@ -345,7 +345,7 @@ def test_daily_metrics_of_older_days_read_with_ungrounded_null(tmp_path) -> None
 
 
 @pytest.mark.slow
-def test_cli_backfill_of_photos_needs_only_the_endpoint(tmp_path) -> None:
+def test_cli_backfill_of_photos_needs_only_the_endpoint(tmp_path, fresh_prefect_home) -> None:
     """The issue's command, with no --grounder: exit 0, and the no-box answers show in SQL."""
     import json
     import os
@@ -360,7 +360,7 @@ def test_cli_backfill_of_photos_needs_only_the_endpoint(tmp_path) -> None:
 
     drop = ("PREFECT_API_URL", "OPENAI_API_KEY", "VLMVAC_STORAGE")
     env = {k: v for k, v in os.environ.items() if k not in drop}
-    env.update(PREFECT_HOME=str(tmp_path / "prefect"), OMP_NUM_THREADS="1")
+    env.update(PREFECT_HOME=str(fresh_prefect_home), OMP_NUM_THREADS="1")
     cli = [sys.executable, "-m", "vlmvac_flows.cli"]
     with OpenAIStub(default=Reply("nail, avoid, 1, wooden floor"), ground=boxes) as stub:
         # The command of the issue, as a user with only an Ollama/vLLM endpoint types it.

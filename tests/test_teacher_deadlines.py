@@ -261,9 +261,11 @@ def test_a_timeout_that_is_not_finite_is_refused_before_any_request() -> None:
 
 
 @pytest.mark.slow
-def test_sigterm_stops_a_backfill_in_a_backoff_within_5_s(tmp_path: Path) -> None:
+def test_sigterm_stops_a_backfill_in_a_backoff_within_5_s(
+    tmp_path: Path, fresh_prefect_home: Path
+) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_API_URL", "OPENAI_API_KEY")}
-    env["PREFECT_HOME"] = str(tmp_path / "prefect")
+    env["PREFECT_HOME"] = str(fresh_prefect_home)
     with OpenAIStub(default=rate_limited()) as stub:
         argv = ["backfill", "--days", "1", "--frames-per-day", "8", "--epochs", "1"]
         argv += ["--embedder", "tfidf", "--base", "scratch", "--workers", "1", "--methods"]
