@@ -9,7 +9,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from tiny import TINY
+from tiny import CLI_TINY as TINY_ARGS
 
 from vlmvac.pipeline.runs import fleet_runs
 from vlmvac.pool import Pool
@@ -17,8 +17,7 @@ from vlmvac.sources.world import home_for
 from vlmvac.storage import location
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI_TINY = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
-CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0", "--no-plots"]
+CLI_TINY = [*TINY_ARGS, "--no-plots"]
 
 
 @pytest.fixture

@@ -7,7 +7,7 @@ import pytest
 from conftest import server_artifacts
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import TaskRunFilter, TaskRunFilterStartTime
-from tiny import tiny_config
+from tiny import CLI_TINY, tiny_config
 
 from vlmvac.pool import Pool
 
@@ -189,9 +189,7 @@ def test_no_plots_leaves_the_plots_out_of_each_days_artifact(tmp_path, capsys):
     plots are off instead of drawing them (with plots: tests/test_prefect_ui.py)."""
     from flows.cli import main
 
-    tiny = ["--frames-per-day", "6", "--image-size", "64", "--epochs", "1", "--embedder", "tfidf"]
-    tiny += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0"]
-    argv = ["backfill", "--days", "1", "--methods", "naive", "--workers", "1", *tiny]
+    argv = ["backfill", "--days", "1", "--methods", "naive", "--workers", "1", *CLI_TINY]
     assert main([*argv, "--no-plots", "--storage", str(tmp_path)]) == 0
     md = server_artifacts(keys=["naive-s0-day-1-report"])[0]  # newest: this test's
     assert "naive-s0 day 1" in md.data and "Table I so far" in md.data

@@ -14,6 +14,11 @@ TINY = dict(
 )
 
 
+# The same run as command-line options, from scratch and without the holdout or the idle wait.
+CLI_TINY = [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0"]
+
+
 def tiny_config(storage, **kw) -> RunConfig:
     """A tiny run under `storage`; keyword arguments override `TINY`."""
     return RunConfig(storage=storage, **{**TINY, **kw})
