@@ -99,7 +99,8 @@ def test_tiny_owl_model_grounds_boxes_in_the_right_format(tmp_path, kind: str) -
     assert g.ground(f, "NONE", 2)[0].shape == (0, 4)
     assert len(OwlViTGrounder(path, box_threshold=1.01).ground(f, "nails", 2)[0]) == 0
     grounder = GROUNDERS[kind](RunConfig(grounder=kind, grounder_model=str(path)))
-    res = query_frames([f], SimulatedVLM(error_rate=0.0), grounder)
+    # a random tiny model scores its proposals near 0: threshold 0 keeps them
+    res = query_frames([f], SimulatedVLM(error_rate=0.0), grounder, threshold=0.0)
     assert res[0].status == "ok" and 1 <= len(res[0].label.boxes) <= 2
 
 

@@ -23,6 +23,7 @@ from vlmvac.teacher import (
     query_frames,
 )
 from vlmvac.teacher import profile as prof
+from vlmvac.teacher.label import GROUND_THRESHOLD
 from vlmvac.teacher.profile import TeacherProfile, make_profile, rates
 from vlmvac.teacher.simulated_ground import loose_box, miss_rates
 from vlmvac.types import AVOID, Frame, Label
@@ -55,9 +56,17 @@ def faint_frames(n: int) -> list[Frame]:
     return out
 
 
-def only(knob: str, rate: float = RATE) -> TeacherProfile:
-    """A profile with one knob at `rate` and every other rate at 0."""
-    return dataclasses.replace(make_profile("oracle"), name="test", **{knob: rate})
+def only(knob: str, rate: float = RATE, consistency: float = 0.0) -> TeacherProfile:
+    """A profile with one knob at `rate`, every other rate at 0, errors independent per frame
+    unless `consistency` says otherwise."""
+    changes = {knob: rate, "consistency": consistency}
+    return dataclasses.replace(make_profile("oracle"), name="test", **changes)
+
+
+def kept(found: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The grounded boxes the label rule keeps (scored at or above the threshold)."""
+    boxes, scores = found
+    return boxes[scores >= GROUND_THRESHOLD]
 
 
 def labels(frames, profile, world: str = "paper", error_rate: float = 0.03, seed: int = 0):
@@ -97,7 +106,7 @@ def test_runs_use_the_default_profile_and_the_oracle_is_an_option(tmp_path) -> N
     assert TEACHERS["simulated"](cfg).model == "simulated-vlm"
     half = RunConfig(storage=tmp_path, teacher_error_scale=0.5, embedder="tfidf")
     assert TEACHERS["simulated"](half).profile == make_profile("default", 0.5)
-    with pytest.raises(ConfigError, match="choose from default, oracle"):
+    with pytest.raises(ConfigError, match="choose from default, paper, oracle"):
         RunConfig(storage=tmp_path, teacher_profile="perfect")
     with pytest.raises(ConfigError, match=">= 0.0"):
         RunConfig(storage=tmp_path, teacher_error_scale=-0.5)
@@ -283,8 +292,8 @@ def test_each_grounding_miss_occurs_at_its_rate(knob: str) -> None:
     for f in frames:
         if f.truth.action != "avoid":
             continue
-        got, _ = g.ground(f, f.truth.item, f.truth.count)
-        base, _ = oracle.ground(f, f.truth.item, f.truth.count)
+        got = kept(g.ground(f, f.truth.item, f.truth.count))
+        base = kept(oracle.ground(f, f.truth.item, f.truth.count))
         for j, box in enumerate(f.truth.boxes[f.truth.classes == AVOID]):
             if not _found(base, box):
                 continue  # the oracle's jitter already lost it
@@ -306,11 +315,11 @@ def test_loose_boxes_and_extra_boxes_occur_at_their_rates() -> None:
     _close(_fraction(hits), len(hits))
     g = SimulatedGrounder(0, profile=only("extra_box"))
     hits = []
-    for f in frames:  # one more box than the truth: the extra box, when drawn, scores above junk
-        _, scores = g.ground(f, f.truth.item, f.truth.count + 1)
-        hits.append(
-            bool((scores >= 0.6).sum() > (oracle.ground(f, f.truth.item, 9)[1] >= 0.6).sum())
-        )
+    for f in frames:  # one more box than the truth: the false positive, when drawn, is kept
+        got = kept(g.ground(f, f.truth.item, f.truth.count + 1))
+        hits.append(len(got) > len(kept(oracle.ground(f, f.truth.item, 9))))
+        if hits[-1]:  # never the item's own box: on part of it or on the floor
+            assert box_iou(got, f.truth.boxes).max(axis=1).min() < 0.5, f.frame_id
     _close(_fraction(hits), len(hits))
 
 

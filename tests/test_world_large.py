@@ -123,7 +123,9 @@ def test_a_tiny_large_world_day_runs_end_to_end(tmp_path):
     assert row["teacher_f1"] is not None  # world frames: the teacher is scored against truth
     pool = Pool(tmp_path)
     exp = pool.read("experiences", run_id=cfg.run_id).to_pylist()
-    assert exp and all(r["status"] == "ok" for r in exp)
+    # an answer naming the wrong item gets only sub-threshold boxes: no_box, never a label
+    assert exp and all(r["status"] in ("ok", "no_box") for r in exp)
+    assert sum(r["status"] == "ok" for r in exp) >= 0.75 * len(exp)
     assert pool.read("holdout_metrics", run_id=cfg.run_id).num_rows == 1
 
 

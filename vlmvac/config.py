@@ -131,10 +131,12 @@ class RunConfig:
     teacher_profile: str = _opt(
         "default",
         "simulated teacher's error model (docs/teacher.md): default (misses, loose boxes, "
-        "look-alikes, free-form names, miscounts, hallucinations, at cited or conservative "
-        "rates) or oracle (answers from the truth with only --teacher-error-rate's mistakes, "
+        "false positives, look-alikes, free-form names, miscounts, hallucinations, at cited or "
+        "conservative rates, half of them systematic per item and floor), paper (default's "
+        "grounding, naming errors scaled to the paper's measured 93% cluster purity with "
+        "GPT-4o) or oracle (answers from the truth with only --teacher-error-rate's mistakes, "
         "an ablation)",
-        choices=("default", "oracle"),
+        choices=("default", "paper", "oracle"),
     )
     teacher_error_scale: float = _opt(
         1.0,
@@ -195,6 +197,14 @@ class RunConfig:
     )
     grounder_model: str | None = _opt(
         None, "local folder (or HF cache id) of the OWL-ViT/OWLv2 weights"
+    )
+    grounding_threshold: float = _opt(
+        0.1,
+        "the label rule, for every grounder: an avoid label keeps the grounded boxes scored at "
+        "or above this, best first, at most the answer's count; none left: no_box, never trained "
+        "on (0.1: OWL-ViT's own detection threshold; the VLM grounder's boxes score 1)",
+        ge=0.0,
+        le=1.0,
     )
     # replay
     embedder: str = _opt(

@@ -193,6 +193,7 @@ class Day:
             "concurrency": self.cfg.teacher_concurrency,
             "breaker": self.cfg.teacher_breaker,
             "progress": self.progress,
+            "threshold": self.cfg.grounding_threshold,
         }
         budget = self.cfg.max_queries_per_day
         results = query_frames(asked, teacher, grounder, max_queries=budget, **kw)

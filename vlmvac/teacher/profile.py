@@ -26,7 +26,7 @@ from vlmvac.sources.world.large.items import (
     TRANSLUCENT,
 )
 
-PROFILES = ("default", "oracle")
+PROFILES = ("default", "paper", "oracle")
 
 # Thin: a stroke a few pixels wide, whose box is mostly floor (the catalogue has no such class).
 THIN = frozenset({"nails", "paperclip", "hair", "safety pin"})
@@ -119,7 +119,16 @@ class TeacherProfile:
     loose_iou_mean: float = _knob(0.62, "chosen: loose boxes straddle the 0.5 match", rate=False)
     loose_iou_sd: float = _knob(0.12, "chosen", rate=False)
     extra_box: float = _knob(
-        0.10, "chosen: per avoid frame, a high-scored box on a look-alike (POPE adversarial)"
+        0.10, "chosen: per avoid frame, a false positive on something in the image"
+    )
+    extra_score_low: float = _knob(
+        0.10, "OWL-ViT: false positives on parts and textures score above the 0.1 line", rate=False
+    )
+    extra_score_high: float = _knob(
+        0.50, "chosen: below most true objects' scores (0.3-0.9), above some", rate=False
+    )
+    absent_box: float = _knob(
+        0.30, "chosen: OWL-ViT queried for an absent item boxes a texture above 0.1"
     )
     # naming (per answer)
     confusion: float = _knob(
@@ -138,6 +147,13 @@ class TeacherProfile:
         0.08, "Testolin et al. 2024: counts in the subitizing range are mostly, not always, right"
     )
     format_drift: float = _knob(0.02, "chosen: no published format-adherence rate fits")
+    # systematic errors (not a rate: never scaled)
+    consistency: float = _knob(
+        0.5,
+        "chosen (no published share): at temperature 0 a VLM's answer is a function of the "
+        "image, and POPE finds hallucinations driven by object co-occurrence, not chance",
+        rate=False,
+    )
 
     def scaled(self, scale: float) -> TeacherProfile:
         """Every rate times `scale`, clipped to [0, 1]; the loose-box IoU shape is kept."""
@@ -160,18 +176,39 @@ class TeacherProfile:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
 
 
+# The knobs of what the VLM says (the rest are the grounder's); `paper` scales these only.
+NAMING = (
+    "confusion",
+    "wrong_action",
+    "description",
+    "floor_drift",
+    "floor_drift_pattern",
+    "floor_drift_lighting",
+    "hallucination",
+    "hallucination_busy",
+    "miscount",
+    "format_drift",
+)
+# `paper`: the naming knobs times this, fitted so that cluster-eval's language purity on seeds
+# 0-2 is the paper's 93.11% with GPT-4o's answers (docs/teacher.md); grounding as `default`.
+PAPER_NAMING_SCALE = 1.0
+
+
 def rates() -> tuple[str, ...]:
     """The names of the profile's rate knobs."""
     return tuple(f.name for f in fields(TeacherProfile) if f.metadata.get("rate"))
 
 
 def make_profile(name: str = "default", scale: float = 1.0) -> TeacherProfile:
-    """The named profile (`default` or `oracle`) with every rate times `scale`."""
+    """The named profile (`default`, `paper` or `oracle`) with every rate times `scale`."""
     if name not in PROFILES:
         raise ValueError(f"unknown teacher profile {name!r}; choose from {', '.join(PROFILES)}")
     base = TeacherProfile()
     if name == "oracle":
         base = replace(base.scaled(0.0), name="oracle")
+    elif name == "paper":
+        naming = {k: min(1.0, getattr(base, k) * PAPER_NAMING_SCALE) for k in NAMING}
+        base = replace(base, name="paper", **naming)
     return base.scaled(scale) if scale != 1.0 else base
 
 
@@ -179,6 +216,17 @@ def stream(seed: int, frame_id: str, knob: str, *extra: str) -> np.random.Genera
     """The random stream of one knob on one frame: a stable hash of (seed, frame, knob)."""
     key = "\x1f".join(["teacher-profile", str(seed), frame_id, knob, *extra]).encode()
     return np.random.default_rng(int.from_bytes(hashlib.sha256(key).digest()[:8], "little"))
+
+
+def tied(
+    seed: int, frame_id: str, knob: str, group: str, consistency: float, *extra: str
+) -> np.random.Generator:
+    """The knob's stream on one frame: with probability `consistency` the stream of the frame's
+    `group` (its true item and floor), which every frame of the group shares across days, so the
+    same item on the same floor draws the same error; otherwise the frame's own stream."""
+    if consistency > 0 and stream(seed, frame_id, knob, "tied", *extra).random() < consistency:
+        return stream(seed, f"group\x1e{group}", knob, *extra)
+    return stream(seed, frame_id, knob, *extra)
 
 
 # ---- what the error model knows about an item or a floor

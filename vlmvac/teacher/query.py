@@ -23,7 +23,7 @@ from vlmvac.teacher.base import (
     TeacherReply,
     TeacherResult,
 )
-from vlmvac.teacher.label import to_label
+from vlmvac.teacher.label import GROUND_THRESHOLD, to_label
 from vlmvac.teacher.parse import AnswerParseError, ParsedAnswer, parse_answer
 from vlmvac.types import Frame
 
@@ -64,11 +64,12 @@ def _finish(
     reply: TeacherReply | None,
     parsed: ParsedAnswer | None,
     error: Exception | None,
+    threshold: float = GROUND_THRESHOLD,
 ) -> TeacherResult:
     """Ground and label an answered frame.
 
-    An avoid answer whose item gets no usable box is "no_box": its label keeps the answer and
-    no box, and is never trained on (a box is never invented).
+    An avoid answer whose item gets no box at or above the grounding `threshold` is "no_box":
+    its label keeps the answer and no box, and is never trained on (a box is never invented).
     """
     if reply is None:
         return TeacherResult(frame.frame_id, "").failed_with(
@@ -94,7 +95,7 @@ def _finish(
         boxes = scores = None
         if parsed.action == "avoid":
             boxes, scores = grounder.ground(frame, parsed.item, parsed.count)
-        res.label = to_label(parsed, boxes, frame.image.shape[:2], scores)
+        res.label = to_label(parsed, boxes, frame.image.shape[:2], scores, threshold)
     except NoBox as e:
         res.label = to_label(parsed, None, frame.image.shape[:2])
         res.status, res.error, res.error_kind = "no_box", str(e), type(e).__name__
@@ -110,7 +111,7 @@ def _finish(
 
 
 def _work(
-    teacher: Teacher, frame: Frame, grounder: Grounder | None
+    teacher: Teacher, frame: Frame, grounder: Grounder | None, threshold: float
 ) -> tuple[TeacherResult | tuple, str]:
     """(the result, or what `_finish` needs for one, broken as `_ask` says); in a worker thread.
 
@@ -119,15 +120,19 @@ def _work(
     reply, parsed, error, broken = _ask(teacher, frame)
     if grounder is None:
         return (reply, parsed, error), broken
-    return _finish(frame, grounder, reply, parsed, error), broken
+    return _finish(frame, grounder, reply, parsed, error, threshold), broken
 
 
 def _submit(
-    pool: ThreadPoolExecutor, teacher: Teacher, frame: Frame, grounder: Grounder | None
+    pool: ThreadPoolExecutor,
+    teacher: Teacher,
+    frame: Frame,
+    grounder: Grounder | None,
+    threshold: float,
 ) -> Future:
     """`_work` in a worker thread that sees the caller's context variables (each its own copy):
     a teacher or throttle that reads settings or a logger from the context finds them there."""
-    return pool.submit(contextvars.copy_context().run, _work, teacher, frame, grounder)
+    return pool.submit(contextvars.copy_context().run, _work, teacher, frame, grounder, threshold)
 
 
 def query_frames(
@@ -138,6 +143,7 @@ def query_frames(
     concurrency: int = 4,
     progress: bool = False,
     breaker: int = 0,
+    threshold: float = GROUND_THRESHOLD,
 ) -> list[TeacherResult]:
     """Ask about the first `max_queries` frames (the rest are "deferred"), results in input order.
 
@@ -148,7 +154,8 @@ def query_frames(
     after the retries; 0: never) the frames not yet asked are not asked: they are "failed" with
     the reason. So it is after a `Retry-After` longer than the teacher's bound on a frame
     (`TeacherWaitTooLong`), at once. Either way the requests in flight end their backoff waits
-    at once (`vlmvac.deadline.stopping`).
+    at once (`vlmvac.deadline.stopping`). `threshold`: the grounding threshold of the label rule
+    (`vlmvac.teacher.label`).
     """
     if concurrency < 1:
         raise ValueError(f"concurrency must be >= 1, got {concurrency}")
@@ -171,7 +178,7 @@ def query_frames(
         with stopping(stop):
             todo = iter(range(n_ask))  # submitted as workers free up, so a breaker stops them
             pending: dict[Future, int] = {
-                _submit(pool, teacher, frames[i], remote): i
+                _submit(pool, teacher, frames[i], remote, threshold): i
                 for i in itertools.islice(todo, concurrency)
             }
             streak, tripped, kind = 0, "", ""
@@ -183,7 +190,7 @@ def query_frames(
                     res = (
                         out
                         if isinstance(out, TeacherResult)
-                        else _finish(frames[i], grounder, *out)
+                        else _finish(frames[i], grounder, *out, threshold)
                     )
                     results[i] = res
                     streak = streak + 1 if broken else 0
@@ -203,7 +210,7 @@ def query_frames(
                         bar.update(1)
                     if not tripped:
                         for j in itertools.islice(todo, 1):
-                            pending[_submit(pool, teacher, frames[j], remote)] = j
+                            pending[_submit(pool, teacher, frames[j], remote, threshold)] = j
             for j in todo:
                 results[j] = TeacherResult(
                     frames[j].frame_id, "failed", error=tripped, error_kind=kind, transient=True

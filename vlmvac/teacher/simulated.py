@@ -13,7 +13,7 @@ import numpy as np
 from vlmvac.teacher import profile as prof
 from vlmvac.teacher.base import TeacherReply
 from vlmvac.teacher.parse import NONE_ITEM, normalise_item
-from vlmvac.teacher.profile import TeacherProfile, make_profile, stream
+from vlmvac.teacher.profile import TeacherProfile, make_profile
 from vlmvac.teacher.prompt import PROMPT_VERSION
 from vlmvac.types import Frame, Label
 
@@ -139,6 +139,11 @@ def seeded_rng(seed: int, *parts: str) -> random.Random:
     """A Random seeded by a stable hash of (seed, *parts): the same draws for the same frame."""
     digest = hashlib.sha256("\x1f".join([str(seed), *parts]).encode()).digest()
     return random.Random(int.from_bytes(digest[:8], "little"))
+
+
+def error_group(truth: Label) -> str:
+    """What a systematic error is tied to: the true item and the floor it lies on."""
+    return f"{truth.item}\x1f{truth.floor}"
 
 
 def truth_of(frame: Frame, who: str) -> Label:
@@ -302,15 +307,16 @@ class SimulatedVLM:
     ) -> tuple[str, str, int, str] | str:
         """The profile's naming errors on one answer: its fields, or a drifted (unparseable) line.
 
-        Each knob draws from its own stream of (seed, frame, knob), so a knob at 0 changes
-        nothing and one knob's draws never move another's.
+        Each knob draws from its own stream of (seed, frame, knob), or, for a `consistency`
+        share of frames, of (seed, true item and floor, knob): so a knob at 0 changes nothing,
+        one knob's draws never move another's, and some errors repeat for one item on one floor.
         """
         p, truth, image = self.profile, frame.truth, frame.image
         items, _floors, actions = _WORLDS[self.world]
-        fid, seed = frame.frame_id, self.seed
+        fid, seed, group = frame.frame_id, self.seed, error_group(truth)
 
         def draw(knob: str) -> tuple[float, np.random.Generator]:
-            g = stream(seed, fid, knob)
+            g = prof.tied(seed, fid, knob, group, p.consistency)
             return float(g.random()), g
 
         def pick(g: np.random.Generator, options):
