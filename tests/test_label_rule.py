@@ -172,3 +172,14 @@ def test_a_tied_share_keeps_each_knobs_rate() -> None:
     assert abs(rates[0] - 0.25) < 0.06
     # tied draws are few (one per group), so the marginal rate is 0.25 only in expectation
     assert 0.25 * 0.5 - 0.06 <= rates[1] <= 0.25 * 0.5 + 0.5 + 0.06
+
+
+def test_the_paper_profile_lands_in_the_papers_purity_band_on_seed_0() -> None:
+    from vlmvac.analysis.cluster_eval import run_cluster_eval
+
+    paper = make_profile("paper")
+    default = make_profile("default")
+    assert paper.name == "paper" and paper.miss_base == default.miss_base  # grounding kept
+    assert paper.confusion == pytest.approx(default.confusion * 0.15)
+    r = run_cluster_eval(seed=0, features=["language"], teacher_profile="paper")
+    assert abs(r["features"]["language"]["purity"] - 0.9311) <= 0.01  # the paper's 93.11%
