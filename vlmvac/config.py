@@ -206,6 +206,20 @@ class RunConfig:
         ge=0.0,
         le=1.0,
     )
+    # learning from an erring teacher
+    label_check: str = _opt(
+        "none",
+        "which stored answers the buffer may train on (docs/teacher.md): none (every one, the "
+        "paper), agreement (hold out answers the gating student contradicts at "
+        "--label-check-conf) or cleanlab (hold out what cleanlab's object-detection label-issue "
+        "finder flags from the gating student's predictions)",
+    )
+    label_check_conf: float = _opt(
+        0.5,
+        "--label-check agreement: the student's confidence at which its box contradicts a label",
+        ge=0.0,
+        le=1.0,
+    )
     # replay
     embedder: str = _opt(
         "minilm",

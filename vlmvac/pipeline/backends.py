@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 from vlmvac.config import ConfigError, RunConfig
@@ -35,6 +35,7 @@ from vlmvac.replay import (
     NaiveFineTuning,
     RandomReplay,
 )
+from vlmvac.replay.trust import Agreement, CleanlabCheck, LabelCheck, TrustAll
 from vlmvac.sources import SOURCES, make_source, parse_source
 from vlmvac.student import STUDENTS
 from vlmvac.teacher import (
@@ -110,6 +111,12 @@ GROUNDERS: Registry[Callable[..., Grounder]] = Registry(
     owlv2=_owl_grounder,
     vlm=_vlm_grounder,
 )
+LABEL_CHECKS: Registry[Callable[[RunConfig], LabelCheck]] = Registry(
+    "label_check",
+    none=lambda cfg: TrustAll(),
+    agreement=lambda cfg: Agreement(cfg.label_check_conf),
+    cleanlab=lambda cfg: CleanlabCheck(),
+)
 STRATEGIES: Registry[Callable[[RunConfig], Strategy]] = Registry(
     "method",
     replay=lambda cfg: ClusterReplay(cfg.buffer_size, cfg.n_clusters),
@@ -137,6 +144,7 @@ REGISTRIES: dict[str, Registry[Any]] = {
     "embedder": EMBEDDERS,
     "image_features": IMAGE_FEATURES,
     "student": STUDENTS,
+    "label_check": LABEL_CHECKS,
 }
 
 
@@ -207,6 +215,7 @@ class Backends:
     embedder: Embedder
     strategy: Strategy
     image_features: Callable[[Any], ImageFeatures]  # from the day's gating student
+    label_check: LabelCheck = field(default_factory=TrustAll)  # which answers may train
 
 
 def build_backends(
@@ -232,6 +241,7 @@ def build_backends(
         "embedder": lambda: make_embedder(cfg.embedder, **EMBEDDERS[cfg.embedder].options(cfg)),
         "strategy": lambda: STRATEGIES[cfg.method](cfg),
         "image_features": lambda: functools.partial(IMAGE_FEATURES[cfg.image_features], cfg),
+        "label_check": lambda: LABEL_CHECKS[cfg.label_check](cfg),
     }
     built = {k: given[k] if k in given else build() for k, build in make.items()}
     built["teacher"] = throttled(built["teacher"], throttle)

@@ -12,6 +12,7 @@ on purpose) never duplicates rows.
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import time
 from collections.abc import Callable
@@ -31,12 +32,13 @@ from vlmvac.pipeline.records import Buffer, Counts, Gated, Ingested, Scores, Tra
 from vlmvac.pipeline.runs import register_run
 from vlmvac.pool import refresh_catalog, rows
 from vlmvac.replay import Candidates
+from vlmvac.replay.trust import TrustAll, detections_from_row
 from vlmvac.sources import NoFramesDecoded
 from vlmvac.sources.world import home_for, make_frames
 from vlmvac.student import checkpoint_path, load_student, make_student, save_student
 from vlmvac.teacher.base import TeacherResult, unavailable
 from vlmvac.teacher.query import query_frames
-from vlmvac.types import Frame
+from vlmvac.types import Detections, Frame
 
 if TYPE_CHECKING:
     from vlmvac.student.base import Student
@@ -44,6 +46,7 @@ if TYPE_CHECKING:
 __all__ = ["Buffer", "Counts", "Day", "Gated", "Ingested", "Scores", "Trained"]
 
 F = TypeVar("F", bound=Callable[..., Any])
+log = logging.getLogger(__name__)
 
 
 def set_threads(n: int) -> int:
@@ -304,6 +307,7 @@ class Day:
         cfg, pool, strategy = self.cfg, self.backends.pool, self.backends.strategy
         exps = pool.read("experiences", run_id=cfg.run_id).to_pylist()
         found = [r for r in exps if r["day"] <= self.day and r["status"] == "ok" and not r["audit"]]
+        found = self._trusted(found)
         cands = Candidates(
             [r["frame_id"] for r in found],
             np.asarray([r["day"] for r in found], np.int64),
@@ -326,6 +330,25 @@ class Day:
         ]
         pool.write_day("buffer", cfg.run_id, self.day, buffer_rows)
         return buf
+
+    def _trusted(self, found: list[dict]) -> list[dict]:
+        """The answers the run's label check lets train (all of them unless one is set)."""
+        check = self.backends.label_check
+        if check.name == TrustAll.name or not found:
+            return found
+        frames = self.backends.pool.read("frames", run_id=self.cfg.run_id).to_pylist()
+        pred = {(r["day"], r["frame_id"]): detections_from_row(r) for r in frames}
+        none = Detections.empty()
+        preds = [pred.get((r["day"], r["frame_id"]), none) for r in found]
+        keep = check.keep([rows.label_from_row(r) for r in found], preds)
+        log.info(
+            "%s: %s holds out %d of %d answers",
+            self.cfg.run_id,
+            check.name,
+            int((~keep).sum()),
+            len(found),
+        )
+        return [r for r, k in zip(found, keep) if k]
 
     def _features(self, kind: str | None, found: list[dict], student: Student | None) -> np.ndarray:
         """What a clustering strategy clusters: answer embeddings or image features of each row."""
