@@ -29,7 +29,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 @dataclass
 class Reply:
-    """A well-formed chat completion whose message is `text`."""
+    """A well-formed chat completion whose message is `text`; `{api_key}` in the text or the
+    model echoes the bearer key."""
 
     text: str
     prompt_tokens: int = 120
@@ -200,12 +201,18 @@ class OpenAIStub:
                 h.end_headers()
                 h.wfile.write(action.body)
                 return
+            key = h.headers.get("Authorization", "").removeprefix("Bearer ")
             if isinstance(action, Error):
-                key = h.headers.get("Authorization", "").removeprefix("Bearer ")
                 err = {"message": action.message.replace("{api_key}", key), "type": "stub_error"}
                 self._send(h, action.status, {"error": err}, action.headers)
                 return
-            self._send(h, 200, _completion(action, body, index))
+            echo = Reply(
+                action.text.replace("{api_key}", key),
+                action.prompt_tokens,
+                action.completion_tokens,
+                action.model.replace("{api_key}", key),
+            )
+            self._send(h, 200, _completion(echo, body, index))
         except (BrokenPipeError, ConnectionResetError):
             pass  # the client gave up (e.g. its timeout fired): nothing to answer
         finally:

@@ -294,3 +294,79 @@ def test_a_huge_raw_answer_is_capped_where_it_is_stored() -> None:
     assert (
         len(row["raw_answer"]) <= RAW_ANSWER_MAX + 40 and "2000000 characters" in row["raw_answer"]
     )
+
+
+# ---------------------------------------------------------------- a reply that echoes the key
+
+ECHOED = "test-echo-Zq8v3NnW1rTy5uIo9pAs"  # no sk- prefix: only the exact-key rule masks it
+
+
+def _stored_text(root: Path) -> bytes:
+    """Every file's bytes under `root`, plus every Parquet file's values decoded (compressed
+    pages would hide a string from a byte search)."""
+    import pyarrow.parquet as pq
+
+    out = []
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            out.append(p.read_bytes())
+            if p.suffix == ".parquet":
+                out.append(str(pq.read_table(p).to_pylist()).encode())
+    return b"\n".join(out)
+
+
+def test_a_reply_that_echoes_the_key_is_stored_and_cached_masked(
+    tmp_path: Path, monkeypatch
+) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+
+    monkeypatch.setenv("OPENAI_API_KEY", ECHOED)
+    answers = [
+        Reply("nails, avoid, 1, wooden floor", model="gpt-4o-{api_key}"),
+        Reply("Authorization: Bearer {api_key}"),  # a parse error: raw answer and error stored
+        Reply("{api_key}, avoid, 1, wooden floor"),  # the key as the item
+    ]
+    ground = [
+        Reply('{"boxes": [[1, 1, 20, 20]], "auth": "Bearer {api_key}"}'),
+        Reply("I see no {api_key} here"),  # no box: the answer is quoted in the error
+    ]
+    with OpenAIStub(answers, default=Reply(GOOD), ground=ground) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        Day.run(cfg, 1)
+        assert stub.requests[0].headers["authorization"] == f"Bearer {ECHOED}"
+        assert len(stub.ground_requests) >= 2
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert {e["status"] for e in exp} >= {"ok", "parse_error"}
+    assert any("[REDACTED]" in (e["raw_answer"] or "") for e in exp)
+    assert any("[REDACTED]" in (e["error"] or "") for e in exp)
+    cached = list((cfg.storage / "teacher_cache").rglob("*.json"))
+    assert len(cached) >= 5 and b"[REDACTED]" in b"".join(p.read_bytes() for p in cached)
+    stored = _stored_text(cfg.storage)
+    for text in (ECHOED, ECHOED.lower(), "Zq8v3"):
+        assert text.encode() not in stored, text
+
+
+def test_a_cache_written_before_masking_gives_its_replies_masked(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import CachedTeacher, ReplyCache
+    from vlmvac.teacher.cache import cache_key
+
+    frame = _frames(1)[0]
+    cache = ReplyCache(tmp_path / "cache")
+    with OpenAIStub(default=Reply(GOOD)) as stub:
+        vlm = _vlm(stub)
+        key = cache_key(frame.image, vlm.prompt_version, vlm.model, vlm.base_url)
+        cache.put(key, TeacherReply(f"{GOOD} sk-test", 0.1, model="gpt-4o"))
+        reply = CachedTeacher(vlm, cache).ask(frame)
+        assert reply.cached and reply.raw == f"{GOOD} [REDACTED]" and not stub.requests
+
+
+def test_words_that_hold_sk_are_not_masked() -> None:
+    from vlmvac.teacher.openai_vlm import redact
+
+    assert redact("desk-drawer, avoid, 1, wooden floor") == "desk-drawer, avoid, 1, wooden floor"
+    assert redact("key sk-proj-abcdef123 seen") == "key [REDACTED] seen"
+    assert redact("the key is abc123", "abc123") == "the key is [REDACTED]"

@@ -69,11 +69,20 @@ class CachedTeacher:
         return f"CachedTeacher({self.teacher!r}, {self.cache!r})"
 
     def ask(self, frame: Frame) -> TeacherReply:
-        """The stored reply (cached=True; its original latency and tokens kept) or a fresh one."""
+        """The stored reply (cached=True; its original latency and tokens kept) or a fresh one,
+        with the teacher's key masked in either."""
         key = cache_key(frame.image, self.prompt_version, self.model, self.endpoint)
         hit = self.cache.get(key)
         if hit is not None:
-            return replace(hit, cached=True)
-        reply = self.teacher.ask(frame)
+            # a cache written before replies were masked may still hold the key
+            return replace(self._redacted(hit), cached=True)
+        reply = self._redacted(self.teacher.ask(frame))
         self.cache.put(key, reply)
         return reply
+
+    def _redacted(self, reply: TeacherReply) -> TeacherReply:
+        """`reply` with its text masked by the teacher's `redact` (a teacher without one: as is)."""
+        redact = getattr(self.teacher, "redact", None)
+        if redact is None:
+            return reply
+        return replace(reply, raw=redact(reply.raw), model=redact(reply.model))

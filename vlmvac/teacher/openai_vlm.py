@@ -43,7 +43,8 @@ from vlmvac.types import Frame
 log = logging.getLogger(__name__)
 
 REDACTED = "[REDACTED]"
-_KEY_LIKE = re.compile(r"sk-[A-Za-z0-9_\-*.]{6,}")
+# Not inside a word: "desk-drawer" is an answer, not a key.
+_KEY_LIKE = re.compile(r"(?<![A-Za-z0-9])sk-[A-Za-z0-9_\-*.]{6,}")
 _RETRY_STATUSES = {408, 409, 429}
 _REFUSED_STATUSES = {401, 403, 404}
 _BAD_REQUEST_STATUSES = {400, 413, 415, 422}
@@ -85,6 +86,16 @@ def retry_after_s(headers: object) -> float | None:
     return max(when.timestamp() - time.time(), 0.0)
 
 
+def redact(text: str, secret: str | None = None) -> str:
+    """`text` with `secret` (an API key) and anything that looks like an OpenAI key masked.
+
+    The one rule for every text an endpoint sends back: error bodies and answers alike.
+    """
+    if secret and secret != "EMPTY":
+        text = text.replace(secret, REDACTED)
+    return _KEY_LIKE.sub(REDACTED, text)
+
+
 class OpenAIVLM:
     """Asks an OpenAI-compatible chat endpoint the paper's prompt about one frame, with retries.
 
@@ -98,7 +109,7 @@ class OpenAIVLM:
     each as its own `TeacherError` so the day can tell a dead endpoint from one bad frame. The
     SDK's own retries are off (this loop bounds them); `sleep` is injectable and by default
     returns early when the day stops (`vlmvac.deadline.pause`). The API key is never shown in
-    reprs, logs or exceptions.
+    reprs, logs or exceptions, nor kept in a reply (masked by `redact`, as error bodies are).
     """
 
     name = "openai"
@@ -164,9 +175,7 @@ class OpenAIVLM:
 
     def redact(self, text: str) -> str:
         """`text` with the API key (and anything that looks like an OpenAI key) masked."""
-        if self._secret and self._secret != "EMPTY":
-            text = text.replace(self._secret, REDACTED)
-        return _KEY_LIKE.sub(REDACTED, text)
+        return redact(text, self._secret)
 
     def ask(self, frame: Frame) -> TeacherReply:
         """Ask about one frame; TeacherTimeout/RateLimited/Failed once the retries run out."""
@@ -267,12 +276,14 @@ class OpenAIVLM:
                 f"chat completion message (got {self.redact(got)})"
             )
         usage = getattr(resp, "usage", None)
+        # An endpoint may echo the request's Authorization header: what it says is stored and
+        # cached, so it is masked like an error body.
         return TeacherReply(
-            raw=content.strip(),
+            raw=self.redact(content.strip()),
             latency_s=latency_s,
             prompt_tokens=int(getattr(usage, "prompt_tokens", 0) or 0),
             completion_tokens=int(getattr(usage, "completion_tokens", 0) or 0),
-            model=getattr(resp, "model", None) or self.model,
+            model=self.redact(str(getattr(resp, "model", None) or self.model)),
             prompt_version=self.prompt_version,
         )
 
