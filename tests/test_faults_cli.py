@@ -38,6 +38,27 @@ def test_every_bad_value_is_one_line_naming_it_and_exit_2(
     assert not (tmp_path / "store" / "pool").exists()  # refused before anything was written
 
 
+@pytest.mark.parametrize("userinfo", ["me:sk-url-Zq8v3NnW1rTy", "sk-url-Zq8v3NnW1rTy", ":pw"])
+def test_a_key_in_the_base_url_is_refused_without_showing_it(
+    userinfo: str, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import flows.backfill
+
+    def never(*a, **k):
+        raise AssertionError("the backfill flow started")
+
+    monkeypatch.setattr(flows.backfill, "backfill", never)
+    url = f"http://{userinfo}@127.0.0.1:9/v1"
+    argv = ["backfill", "--teacher", "openai", "--teacher-base-url", url]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--storage", str(tmp_path / "store")])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1, err
+    assert "--teacher-base-url" in err and "OPENAI_API_KEY" in err and "***@127.0.0.1" in err
+    assert userinfo.lstrip(":") not in err and "Zq8v3" not in err
+    assert not (tmp_path / "store").exists()
+
+
 # ---------------------------------------------------------------- report
 
 

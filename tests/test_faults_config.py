@@ -41,6 +41,13 @@ def test_a_teacher_base_url_must_be_http(url: str, tmp_path) -> None:
     assert e.value.field == "teacher_base_url" and "http" in str(e.value)
 
 
+def test_a_user_or_password_in_the_base_url_is_refused_unseen(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="OPENAI_API_KEY") as e:
+        RunConfig(storage=tmp_path, teacher_base_url="https://u:sk-secret99@api.example.com/v1")
+    assert e.value.field == "teacher_base_url" and "secret99" not in str(e.value)
+    assert url_problem("http://h:1/v1?from=a@b") == "" and url_problem("http://h/x//a@b") == ""
+
+
 @pytest.mark.parametrize("url", ["http://127.0.0.1:11434/v1", "https://api.example.com/v1"])
 def test_http_urls_are_taken(url: str) -> None:
     assert url_problem(url) == ""

@@ -336,8 +336,19 @@ class RunConfig:
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
+_USERINFO = re.compile(r"^([^:/?#]*:)?//[^/?#]*@")
+
+
 def url_problem(url: str) -> str:
-    """Why `url` is not an http(s) endpoint URL ("" when it is one)."""
+    """Why `url` is not an http(s) endpoint URL ("" when it is one); a user or password in it
+    (never shown) is refused."""
+    shown = _USERINFO.sub(r"\1//***@", url)
+    if shown != url:
+        # it would be stored in the run's config and logged; the key has a place of its own
+        return (
+            f"{shown!r} carries a user or password before its host: give the API key in "
+            "OPENAI_API_KEY (or --teacher-api-key-secret), never in the URL"
+        )
     try:
         u = urlsplit(url)
         host = u.hostname
