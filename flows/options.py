@@ -129,6 +129,11 @@ def checked_config(args: argparse.Namespace) -> None:
         args.parser.error(f"argument --source: {e}")
     if not source.has_truth:
         _check_truth(args, cfg)
+    weights = cfg.student_weights
+    if weights and "://" not in weights and not Path(weights).is_file():  # a URL: fetched later
+        args.parser.error(
+            f"argument --student-weights: no file {weights} (a .pt file to start from)"
+        )
     if cfg.storage.exists() and not cfg.storage.is_dir():
         args.parser.error(f"argument --storage: {cfg.storage} is a file, not a folder")
     keyed = cfg.teacher_base_url or cfg.teacher_api_key_secret or os.environ.get("OPENAI_API_KEY")

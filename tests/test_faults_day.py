@@ -81,6 +81,40 @@ def test_day_one_under_other_settings_never_relabels_the_later_days(tmp_path: Pa
     assert run_config(cfg.storage, cfg.run_id).frames_per_day == 4
 
 
+def test_a_day_that_fails_before_its_rows_leaves_the_stored_settings(
+    tmp_path: Path, capsys
+) -> None:
+    from fixtures.faults import snapshot
+
+    from vlmvac.pipeline.backends import build_backends
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import run_config
+    from vlmvac.student import STUDENTS
+
+    cfg = _world_cfg(tmp_path, frames_per_day=4, epochs=0)
+    Day.run(cfg, 1)
+    argv = ["backfill", "--methods", "naive", "--days", "1", "--force", "--base", "scratch"]
+    argv += ["--frames-per-day", "4", "--storage", str(cfg.storage)]
+    before = snapshot(cfg.storage)
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--student-weights", "/nonexistent/x.pt"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "--student-weights" in err, err
+    assert snapshot(cfg.storage) == before  # refused before anything was written
+
+    class Unloadable(STUDENTS[cfg.student]):
+        @classmethod
+        def from_config(cls, cfg, base=None):
+            raise FileNotFoundError("weights not found: /nonexistent/x.pt")
+
+    # the library: redoing day 1 from scratch under other settings, whose student never loads
+    other = _world_cfg(tmp_path, frames_per_day=4, epochs=0, student_weights="/nonexistent/x.pt")
+    with pytest.raises(FileNotFoundError):
+        Day.run(other, 1, build_backends(other, student=Unloadable), restart=True)
+    assert run_config(cfg.storage, cfg.run_id).student_weights is None  # untouched
+    Day.run(cfg, 2)  # the next day, under the stored run's real settings
+
+
 # ---------------------------------------------------------------- other crashes
 
 

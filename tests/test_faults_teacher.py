@@ -204,6 +204,7 @@ def test_a_refusing_teacher_fails_the_day_with_nothing_written(tmp_path: Path) -
     assert "sk-" not in str(e.value) and "not done" in str(e.value)
     pool = Pool(cfg.storage)
     assert pool.read("daily_metrics").num_rows == 0 and pool.read("experiences").num_rows == 0
+    assert pool.read("runs").num_rows == 0  # nor the settings of a day that did nothing
     assert not day_done(cfg, 1)
 
 

@@ -28,7 +28,7 @@ from vlmvac.metrics.energy import EnergyMeter
 from vlmvac.metrics.teacher import empty_columns, teacher_scorecard
 from vlmvac.pipeline.backends import Backends, audit_share, build_backends, check, has_truth
 from vlmvac.pipeline.records import Buffer, Counts, Gated, Ingested, Scores, Trained
-from vlmvac.pipeline.runs import register_run
+from vlmvac.pipeline.runs import check_unchanged, record_run
 from vlmvac.pool import refresh_catalog, rows
 from vlmvac.replay import Candidates
 from vlmvac.sources import NoFramesDecoded
@@ -87,12 +87,17 @@ class Day:
         progress: bool = False,
         restart: bool = False,
     ) -> Day:
-        """Pin torch's threads, build the backends (unless given) and register the run
-        (`restart`: day 1 of redoing every day, so other settings may replace the stored ones)."""
+        """Pin torch's threads, build the backends (unless given) and check the run's stored
+        settings (`restart`: day 1 of redoing every day, so other settings may replace them).
+
+        The settings are recorded with the day's first rows (`append_to_pool`), so a day that
+        fails before them (a student that does not load, a refusing teacher) leaves them as
+        they were."""
         set_threads(cfg.threads)
         check(cfg)  # given backends too: the run's record names the grounder that ran
         backends = backends or build_backends(cfg)
-        register_run(cfg, backends.pool, day, restart=restart)
+        if not restart:
+            check_unchanged(cfg, backends.pool, day)
         return cls(cfg, day, backends, progress)
 
     @property
@@ -235,6 +240,7 @@ class Day:
             for r, vec in zip(results, self._embed(results))
         ]
         pool = self.backends.pool
+        record_run(self.cfg, pool)
         pool.write_day("frames", self.cfg.run_id, self.day, frame_rows)
         pool.write_day("experiences", self.cfg.run_id, self.day, exp_rows)
         statuses = [r.status for r in results if r.frame_id not in audit_ids]

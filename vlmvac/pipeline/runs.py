@@ -27,6 +27,13 @@ def register_run(
     pool = pool or Pool(cfg.storage, cfg.robot_id)
     if not restart:
         check_unchanged(cfg, pool, day)
+    record_run(cfg, pool)
+
+
+def record_run(cfg: RunConfig, pool: Pool | None = None) -> None:
+    """Write the run's configuration to `runs` (replacing the stored one), unchecked: a day
+    does so once its own rows are about to be written (`register_run` checks first)."""
+    pool = pool or Pool(cfg.storage, cfg.robot_id)
     keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0, cfg.robot_id)
     pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
 
