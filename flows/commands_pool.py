@@ -40,15 +40,33 @@ def print_report(storage, plots: bool) -> None:
 def cmd_migrate(args: argparse.Namespace) -> int:
     """vlmvac migrate: convert a storage of the layout before robots to the current one."""
     from vlmvac.pool import migrate_layout, old_layout
+    from vlmvac.pool.migrate import Migrated, MigrationBusy
 
     if not is_remote(args.storage) and not args.storage.is_dir():
         print(f"vlmvac migrate: storage {args.storage} is not a folder", file=sys.stderr)
         return 2
-    moved = 0 if is_remote(args.storage) else migrate_layout(args.storage)
-    left = old_layout(args.storage)
+    try:
+        done = Migrated() if is_remote(args.storage) else migrate_layout(args.storage)
+    except MigrationBusy as e:
+        print(f"vlmvac migrate: {e}", file=sys.stderr)
+        return 1
+    moved = done.moved
     print(f"vlmvac migrate: {moved} partition{'' if moved == 1 else 's'} moved to robot-0")
+    told = set()
+    for old, current in done.kept:
+        told.add(str(old.parent.parent))
+        print(
+            f"vlmvac migrate: left {old}: {current} already holds other rows and is never "
+            "overwritten; keep one of the two and move the other out of the pool",
+            file=sys.stderr,
+        )
+    for old in done.damaged:
+        told.add(str(old.parent.parent))
+        print(f"vlmvac migrate: left {old} (unreadable): move it out of the pool", file=sys.stderr)
+    left = old_layout(args.storage)
     for path in left:
-        print(f"vlmvac migrate: left {path} (unreadable): move it out of the pool", file=sys.stderr)
+        if path not in told:
+            print(f"vlmvac migrate: left {path}: move it out of the pool", file=sys.stderr)
     return 1 if left else 0
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import duckdb
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from fixtures.faults import truncate
 from test_pool import sample_rows
@@ -259,3 +260,81 @@ def test_other_write_errors_are_not_called_a_full_disk(
     monkeypatch.setattr(store_mod.pq, "write_table", denied)
     with pytest.raises(PermissionError):
         Pool(storage).write_day("frames", "replay-s0", 1, sample_rows("frames", 2, 1, "replay-s0"))
+
+
+# ---------------------------------------------------------------- migrate over a current storage
+
+
+def _both_layouts(root: Path) -> tuple[Path, Path]:
+    """An old-layout storage whose frames day 1 also has a current partition of 8 rows:
+    (the old partition, the current one)."""
+    from test_pool import RUN
+    from test_pool_migrate import _old_storage
+
+    _old_storage(root)
+    current = root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1"
+    store_mod.write_partition(  # as a day writes it (Pool() refuses the old layout)
+        current / "part-0.parquet",
+        store_mod._with_keys("frames", "robot-0", RUN, 1, sample_rows("frames", 8, 1)),
+    )
+    old = root / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    return old, current / "part-0.parquet"
+
+
+def test_migrate_never_overwrites_a_partition_of_the_current_layout(tmp_path: Path, capsys) -> None:
+    from fixtures.faults import snapshot
+
+    root = tmp_path / "both"
+    old, current = _both_layouts(root)
+    before = current.read_bytes()
+    assert main(["migrate", "--storage", str(root)]) == 1
+    out, err = capsys.readouterr()
+    assert "2 partitions moved" in out  # frames day 2 and daily_metrics day 1
+    assert f"left {old}: {current} already holds other rows and is never overwritten" in err
+    assert current.read_bytes() == before and old.exists()
+    kept = snapshot(root)
+    assert main(["migrate", "--storage", str(root)]) == 1  # again: the same, nothing touched
+    assert snapshot(root) == kept and "0 partitions moved" in capsys.readouterr().out
+    shutil.rmtree(old.parent.parent)  # the user keeps the current one
+    assert Pool(root).read("frames", day=1).num_rows == 8
+
+
+def test_migrate_finishes_an_interrupted_move_whose_copy_is_whole(tmp_path: Path) -> None:
+    from test_pool import RUN
+    from test_pool_migrate import _old_storage
+
+    from vlmvac.pool import migrate_layout
+
+    root = _old_storage(tmp_path / "old")
+    old = root / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    new = (
+        root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    )
+    data = store_mod._with_keys("frames", "robot-0", RUN, 1, pq.read_table(old))
+    store_mod.write_partition(new, data)  # written, then killed before the old one went
+    done = migrate_layout(root)
+    assert (done.moved, done.kept, done.damaged) == (3, [], []) and not old.exists()
+    assert Pool(root).read("frames").num_rows == 6
+
+
+def test_a_second_migrate_waits_for_the_first_or_says_so(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import fcntl
+
+    from test_pool_migrate import _old_storage
+
+    from vlmvac.pool import migrate as migrate_mod
+
+    root = _old_storage(tmp_path / "old")
+    monkeypatch.setattr(migrate_mod, "LOCK_WAIT_S", 0.3)
+    with open(root / migrate_mod.LOCK_NAME, "a") as held:  # another migrate, mid-way
+        fcntl.flock(held, fcntl.LOCK_EX)
+        assert main(["migrate", "--storage", str(root)]) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "another `vlmvac migrate`" in err, err
+        assert len(list(root.glob("pool/*/run_id=*/day=*/part-0.parquet"))) == 3  # untouched
+        monkeypatch.setattr(migrate_mod, "LOCK_WAIT_S", 10.0)
+        threading.Timer(0.5, held.close).start()  # the other one ends
+        assert main(["migrate", "--storage", str(root)]) == 0
+    assert "3 partitions moved" in capsys.readouterr().out

@@ -517,7 +517,7 @@ def test_a_storage_of_the_layout_before_robots_is_migrated_to_robot_0(tmp_path: 
     ckpt.write_bytes(b"weights")
     with pytest.raises(OldLayoutError, match="vlmvac migrate --storage"):
         Pool(tmp_path)
-    assert migrate_layout(tmp_path) == 1
+    assert migrate_layout(tmp_path).moved == 1
     pool = Pool(tmp_path)
     got = pool.read("frames")
     assert got.num_rows == 3 and set(got.column("robot_id").to_pylist()) == {"robot-0"}
