@@ -87,6 +87,36 @@ def test_sql_refuses_every_write_and_escape(storage: Path, sql: str) -> None:
     assert not list(storage.parent.glob("*.csv")) and not (storage / "pool" / "x.csv").exists()
 
 
+@pytest.mark.parametrize(
+    "sql",
+    [
+        "SELECT count(*) FROM query_table('exp' || 'eriences')",
+        "WITH t AS (SELECT * FROM query_table(lower('FRAMES'))) SELECT count(*) FROM t",
+        "SELECT count(*) FROM (SELECT 'frames' AS t), query_table(t)",
+        "SELECT count(*) FROM query('FROM exp' || 'eriences')",
+        "SELECT count(*) FROM query('FROM query_table(''exp'' || ''eriences'')')",
+        "EXPLAIN SELECT * FROM QUERY_TABLE(concat('fra', 'mes'))",
+    ],
+)
+def test_sql_refuses_table_names_built_in_an_expression(
+    storage: Path, sql: str, capsys: pytest.CaptureFixture
+) -> None:
+    with pytest.raises(ReadOnlyQueryError, match=r"takes only literal strings.*built in an expr"):
+        query_readonly(storage, sql)
+    assert main(["sql", sql, "--storage", str(storage)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "literal strings" in err, err
+
+
+def test_sql_takes_literal_table_names_in_table_functions(storage: Path) -> None:
+    for sql in (
+        "SELECT count(*) FROM query_table('experiences')",
+        "SELECT count(*) FROM query_table(['experiences', 'experiences'])",
+        "SELECT count(*) FROM query('SELECT * FROM experiences')",
+    ):
+        assert query_readonly(storage, sql)[1][0][0] in (12, 24), sql
+
+
 def test_sql_row_cap_cuts_and_says_so(storage: Path, capsys: pytest.CaptureFixture) -> None:
     res = query_readonly(storage, "SELECT * FROM range(25)", limit=10)
     assert res.truncated and len(res.rows) == 10 and res.columns == ["range"]

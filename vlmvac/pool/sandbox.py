@@ -71,6 +71,65 @@ def _inner_of_explain(query: str) -> str:
     return re.sub(r"^\s*EXPLAIN\s+(ANALY[SZ]E\s+)?", "", query, flags=re.IGNORECASE)
 
 
+# Table functions that take a table's name (or a query) as a value: the views a query gets are
+# chosen from the names it spells (`tables_in`), so those values must be spelled too.
+_NAME_TAKERS = {"query_table": "query_table('experiences')", "query": "query('FROM experiences')"}
+_MENTIONS_TAKER = re.compile(r"\bquery(?:_table)?\b", re.IGNORECASE)
+
+
+def _table_calls(node: object) -> list[dict]:
+    """The table-function calls in a serialized statement (json_serialize_sql), at any depth."""
+    found = []
+    if isinstance(node, dict):
+        if node.get("type") == "TABLE_FUNCTION" and isinstance(node.get("function"), dict):
+            found.append(node["function"])
+        for value in node.values():
+            found += _table_calls(value)
+    elif isinstance(node, list):
+        for value in node:
+            found += _table_calls(value)
+    return found
+
+
+def _literals(expr: dict) -> list[object] | None:
+    """The constant values of `expr` (a constant, or a list of constants), else None."""
+    if expr.get("class") == "CONSTANT":
+        return [(expr.get("value") or expr.get("literal") or {}).get("text")]
+    if expr.get("class") == "FUNCTION" and expr.get("function_name") == "list_value":
+        values = [_literals(a.get("expression") or {}) for a in expr.get("arguments") or []]
+        return None if any(v is None for v in values) else [x for v in values for x in v]
+    return None
+
+
+def check_literal_tables(query: str, depth: int = 0) -> None:
+    """ReadOnlyQueryError when `query` gives `query_table` or `query` anything but literals
+    (a name built in an expression, such as 'exp' || 'eriences', would read an empty table)."""
+    import json
+
+    if not _MENTIONS_TAKER.search(query):  # a connection costs ~30 ms; most queries name none
+        return
+    with duckdb.connect(":memory:") as con:
+        [(text,)] = con.execute("SELECT json_serialize_sql(?)", [query]).fetchall()
+    tree = json.loads(text)
+    if tree.get("error"):  # not a plain SELECT (EXPLAIN, PRAGMA): they name their tables
+        return
+    for call in _table_calls(tree):
+        name = call.get("function_name", "").lower()
+        if name not in _NAME_TAKERS:
+            continue
+        for arg in call.get("arguments") or []:
+            values = _literals(arg.get("expression") or {})
+            if values is None or (name == "query" and depth >= 4):
+                raise ReadOnlyQueryError(
+                    f"vlmvac sql: {name}() takes only literal strings here (the tables a query "
+                    f"reads are the ones it names), e.g. {_NAME_TAKERS[name]}, not a value "
+                    "built in an expression"
+                )
+            for inner in values if name == "query" else []:
+                if isinstance(inner, str):
+                    check_literal_tables(inner, depth + 1)
+
+
 def check_readonly(query: str) -> str:
     """The single read-only statement in `query`, as it will run; ReadOnlyQueryError otherwise.
 
@@ -84,6 +143,7 @@ def check_readonly(query: str) -> str:
     stmt = statements[0]
     kind = stmt.type
     if kind == _ST.SELECT:
+        check_literal_tables(stmt.query)
         return stmt.query
     if kind == _ST.MULTI:
         wrapped = f"SELECT * FROM (\n{stmt.query}\n)"
@@ -92,12 +152,14 @@ def check_readonly(query: str) -> str:
         except duckdb.ParserException:
             inner = []
         if len(inner) == 1 and inner[0].type in (_ST.SELECT, _ST.MULTI):
+            check_literal_tables(wrapped)
             return wrapped
         raise ReadOnlyQueryError("vlmvac sql is read-only: this multi-part statement is refused")
     if kind == _ST.EXPLAIN:
         inner = duckdb.extract_statements(_inner_of_explain(stmt.query))
         if len(inner) != 1 or inner[0].type != _ST.SELECT:
             raise ReadOnlyQueryError("vlmvac sql is read-only: EXPLAIN only of a SELECT")
+        check_literal_tables(inner[0].query)
         return stmt.query
     if kind == _ST.PRAGMA:
         m = re.match(r"\s*PRAGMA\s+(\w+)", stmt.query, re.IGNORECASE)
