@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import threading
 from pathlib import Path
@@ -165,6 +166,65 @@ def test_damage_inside_a_file_is_found_when_a_scan_fails(storage: Path) -> None:
     bad.write_bytes(bytes(data))
     with pytest.raises(DamagedPartitionError, match="run_id=replay-s0/day=1"):
         query_readonly(storage, "SELECT max(room), sum(gate_score) FROM frames")
+    assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
+
+
+def _replaced(bad: Path, how: str) -> None:
+    """The partition file at `bad` replaced by a whole Parquet file that is not its table's."""
+    import pyarrow as pa
+
+    if how == "foreign":
+        pq.write_table(pa.table({"a": [1, 2], "b": ["x", "y"]}), bad)
+    elif how == "day as text":
+        t = pq.read_table(bad)
+        day = pa.array(["one"] * t.num_rows)
+        pq.write_table(t.set_column(t.schema.get_field_index("day"), "day", day), bad)
+    elif how == "another table's":
+        shutil.copy(bad.parents[4] / "frames" / bad.relative_to(bad.parents[3]), bad)
+    elif how == "no keys":
+        pq.write_table(pq.read_table(bad).drop_columns(["run_id", "day"]), bad)
+
+
+@pytest.mark.parametrize(
+    ("how", "says"),
+    [
+        ("foreign", "not a file of table experiences (it has a, b)"),
+        ("day as text", "its column day holds string where table experiences has int64"),
+        ("another table's", "not a file of table experiences (it has height, width"),
+        ("no keys", "not a file of table experiences (it has no run_id, day)"),
+    ],
+)
+def test_a_partition_of_another_schema_is_damage_where_it_is_read(
+    storage: Path, how: str, says: str, capsys: pytest.CaptureFixture
+) -> None:
+    from vlmvac.pool import check_partitions
+
+    bad = storage / "pool/experiences/robot_id=robot-0/run_id=naive-s0/day=2/part-0.parquet"
+    _replaced(bad, how)
+    for q in ("SELECT day, count(*) FROM experiences GROUP BY 1", "FROM experiences"):
+        with pytest.raises(DamagedPartitionError, match="run_id=naive-s0/day=2") as e:
+            query_readonly(storage, q)
+        assert says in str(e.value) and "table experiences, run naive-s0, day 2" in str(e.value)
+    assert query_readonly(storage, "SELECT count(*) FROM frames")[1] == [(16,)]
+    assert main(["sql", "SELECT count(*) FROM experiences", "--storage", str(storage)]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and says in err and "Traceback" not in err
+    pool = Pool(storage)
+    assert pool.read("experiences", run_id="replay-s0").num_rows == 6
+    with pytest.raises(DamagedPartitionError, match=re.escape(says)):
+        pool.read("experiences", run_id="naive-s0")
+    with pytest.raises(DamagedPartitionError):
+        pool.sql("SELECT count(*) FROM experiences")
+    check_partitions(storage, "replay-s0")
+    with pytest.raises(DamagedPartitionError, match="run naive-s0, day 2"):
+        check_partitions(storage, "naive-s0")
+
+
+def test_a_partition_of_an_older_schema_still_reads(storage: Path) -> None:
+    part = storage / "pool/experiences/robot_id=robot-0/run_id=naive-s0/day=2/part-0.parquet"
+    pq.write_table(pq.read_table(part).drop_columns(["audit", "embedding"]), part)
+    rows = Pool(storage).read("experiences", run_id="naive-s0", day=2).to_pylist()
+    assert len(rows) == 3 and {r["audit"] for r in rows} == {None}
     assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
 
 
@@ -338,3 +398,31 @@ def test_a_second_migrate_waits_for_the_first_or_says_so(
         threading.Timer(0.5, held.close).start()  # the other one ends
         assert main(["migrate", "--storage", str(root)]) == 0
     assert "3 partitions moved" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_on_s3_a_partition_of_another_schema_is_named_when_its_scan_fails(
+    s3_storage: str,
+) -> None:
+    import io
+
+    import pyarrow as pa
+
+    from vlmvac.pool import check_partitions
+
+    pool = Pool(s3_storage)
+    for run in ("replay-s0", "naive-s0"):
+        pool.write_day("experiences", run, 1, sample_rows("experiences", 3, 1, run))
+    bad = pool.partition_path("experiences", "naive-s0", 1)
+    t = pool.read("experiences", run_id="naive-s0")
+    t = t.set_column(t.schema.get_field_index("day"), "day", pa.array(["one"] * t.num_rows))
+    buf = io.BytesIO()
+    pq.write_table(t, buf)
+    bad.write_bytes(buf.getvalue())
+    says = "its column day holds string where table experiences has int64"
+    with pytest.raises(DamagedPartitionError, match=says) as e:
+        query_readonly(s3_storage, "SELECT day, count(*) FROM experiences GROUP BY 1")
+    assert str(e.value.path) == str(bad)
+    check_partitions(s3_storage, "replay-s0")
+    with pytest.raises(DamagedPartitionError, match=says):
+        check_partitions(s3_storage, "naive-s0")  # before a run's days

@@ -12,7 +12,7 @@ import pyarrow as pa
 
 from vlmvac.storage import RemotePath, location, space_checked, sql_path
 
-from .damage import DamagedPartitionError, damage_of
+from .damage import DamagedPartitionError, check_schemas, damage_of
 from .layout import has_files, partition_glob, sql_literal, table_glob
 from .schema import TABLES
 
@@ -101,15 +101,21 @@ def create_views(
             con.execute(f'CREATE OR REPLACE {kind} "{name}" AS {empty_select(name)}')
     for name in named:
         try:
+            if not isinstance(root, RemotePath):  # a union of files would hide a foreign one
+                check_schemas(root, name, sorted(root.glob(partition_glob(name))))
             con.execute(
                 f'CREATE OR REPLACE {kind} "{name}" AS {table_select(root, name, relative)}'
             )
+        except DamagedPartitionError as err:
+            damaged[name] = err
         except duckdb.Error as e:
             err = damage_of(root, e, [name])
             if err is None:
                 raise
             damaged[name] = err
-            con.execute(f'CREATE OR REPLACE {kind} "{name}" AS {_failing_select(name, str(err))}')
+        if name in damaged:
+            failing = _failing_select(name, str(damaged[name]))
+            con.execute(f'CREATE OR REPLACE {kind} "{name}" AS {failing}')
     return damaged
 
 

@@ -6,6 +6,7 @@ import io
 import os
 import re
 from collections.abc import Sequence
+from pathlib import Path
 
 import duckdb
 import pyarrow as pa
@@ -83,35 +84,106 @@ def damage_of(
 
 
 def _unreadable(path: StoragePath) -> str:
-    """Why the Parquet file at `path` cannot be read ("" when it reads, or is gone)."""
+    """Why the Parquet file at `path` cannot be read as its table's ("" when it reads, or is
+    gone)."""
     try:
         if not path.is_file():
             return ""
         data = io.BytesIO(path.read_bytes()) if isinstance(path, RemotePath) else path
-        pq.ParquetFile(data).read()
+        table = pq.ParquetFile(data).read()
     except FileNotFoundError:
         return ""
     except (OSError, pa.ArrowException) as e:
         return str(e).splitlines()[0] if str(e) else type(e).__name__
+    name = path.parts[-5] if len(path.parts) >= 5 else ""
+    return schema_problem(name, table.schema) if name in TABLES else ""
+
+
+# the key columns every partition file holds (older files may lack other columns: null then)
+_KEYS = ("robot_id", "run_id", "day")
+
+
+def _same_type(got: pa.DataType, want: pa.DataType) -> bool:
+    """Whether a file's column type reads as the table's (large or dictionary strings alike)."""
+    if pa.types.is_dictionary(got):
+        got = got.value_type
+    if pa.types.is_large_string(got):
+        got = pa.string()
+    if pa.types.is_large_list(got) or pa.types.is_list(got):
+        return pa.types.is_list(want) and _same_type(got.value_type, want.value_type)
+    return got == want
+
+
+def schema_problem(name: str, schema: pa.Schema) -> str:
+    """Why a partition file with `schema` is not one of table `name` ("" when it is): a column
+    the table does not have, a key column missing, or a column of another type."""
+    want = TABLES[name]
+    unknown = [c for c in schema.names if want.get_field_index(c) < 0]
+    if unknown:
+        more = f" and {len(unknown) - 3} more" if len(unknown) > 3 else ""
+        return f"not a file of table {name} (it has {', '.join(unknown[:3])}{more})"
+    missing = [k for k in _KEYS if k not in schema.names]
+    if missing:
+        return f"not a file of table {name} (it has no {', '.join(missing)})"
+    for f in schema:
+        expected = want.field(f.name).type
+        if not _same_type(f.type, expected):
+            return f"its column {f.name} holds {f.type} where table {name} has {expected}"
     return ""
+
+
+# path -> (inode, mtime, size, problem): a file is read once per version, however often read
+_CHECKED: dict[str, tuple[int, int, int, str]] = {}
+
+
+def file_schema_problem(path: Path, name: str) -> str:
+    """`schema_problem` of the local partition file at `path` from its footer, remembered per
+    file version ("" when gone, or when its footer does not read: the scan reports that)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return ""
+    version = (st.st_ino, st.st_mtime_ns, st.st_size)
+    seen = _CHECKED.get(str(path))
+    if seen is not None and seen[:3] == version:
+        return seen[3]
+    try:
+        problem = schema_problem(name, pq.read_schema(path))
+    except (OSError, pa.ArrowException):
+        problem = ""
+    _CHECKED[str(path)] = (*version, problem)
+    return problem
+
+
+def check_schemas(root: Path, name: str, files: Sequence[Path]) -> None:
+    """DamagedPartitionError for the first of table `name`'s local partition `files` that is
+    not one of its files (another table's, a foreign file, a column of another type)."""
+    for path in files:
+        problem = file_schema_problem(path, name)
+        if problem:
+            raise DamagedPartitionError(path, problem)
 
 
 def check_partitions(
     root: str | os.PathLike | RemotePath, run_id: str = "*", tables: Sequence[str] = ()
 ) -> None:
     """DamagedPartitionError for the first pool file of `run_id` (every run: "*") whose Parquet
-    footer does not read: a truncated or overwritten file, found before anything runs."""
+    footer does not read, or is not its table's: a truncated, overwritten or foreign file,
+    found before anything runs."""
     root = location(root)
     for name in tables or TABLES:
         for path in sorted(root.glob(partition_glob(name, run_id)), key=str):
             try:
                 if isinstance(path, RemotePath):
                     with path.fs.open(path.path, "rb") as f:
-                        pq.read_metadata(f)
+                        schema = pq.read_metadata(f).schema.to_arrow_schema()
                 else:
-                    pq.read_metadata(path)
+                    schema = pq.read_metadata(path).schema.to_arrow_schema()
             except FileNotFoundError:
                 continue  # replaced between the glob and the read
             except (OSError, pa.ArrowException) as e:
                 reason = str(e).splitlines()[0] if str(e) else type(e).__name__
                 raise DamagedPartitionError(path, reason) from None
+            problem = schema_problem(name, schema)
+            if problem:
+                raise DamagedPartitionError(path, problem)

@@ -18,8 +18,8 @@ from vlmvac.config import DEFAULT_ROBOT, check_run_id
 from vlmvac.storage import RemotePath, StoragePath, location, register, space_checked
 
 from . import catalog
-from .damage import DamagedPartitionError, damage_of
-from .layout import PART, check_layout, has_files, sql_literal, table_glob
+from .damage import DamagedPartitionError, check_schemas, damage_of
+from .layout import PART, check_layout, has_files, partition_glob, sql_literal, table_glob
 from .schema import schema_for, to_table
 
 if TYPE_CHECKING:
@@ -238,6 +238,9 @@ class Pool:
         when = "*" if day is None else _check_day(day)
         if not has_files(self.root, table, run, when, robot):
             return schema.empty_table()
+        if not self.remote:
+            files = sorted(self.root.glob(partition_glob(table, run, when, robot)))
+            check_schemas(self.root, table, files)
         glob = sql_literal(str(table_glob(self.root, table, run, when, robot)))
         query = (
             f"SELECT * EXCLUDE (file_row_number) FROM read_parquet({glob}, "
