@@ -102,7 +102,7 @@ def create_views(
     for name in named:
         try:
             if not isinstance(root, RemotePath):  # a union of files would hide a foreign one
-                check_schemas(root, name, sorted(root.glob(partition_glob(name))))
+                check_schemas(name, sorted(root.glob(partition_glob(name))))
             con.execute(
                 f'CREATE OR REPLACE {kind} "{name}" AS {table_select(root, name, relative)}'
             )

@@ -155,7 +155,7 @@ def file_schema_problem(path: Path, name: str) -> str:
     return problem
 
 
-def check_schemas(root: Path, name: str, files: Sequence[Path]) -> None:
+def check_schemas(name: str, files: Sequence[Path]) -> None:
     """DamagedPartitionError for the first of table `name`'s local partition `files` that is
     not one of its files (another table's, a foreign file, a column of another type)."""
     for path in files:

@@ -240,7 +240,7 @@ class Pool:
             return schema.empty_table()
         if not self.remote:
             files = sorted(self.root.glob(partition_glob(table, run, when, robot)))
-            check_schemas(self.root, table, files)
+            check_schemas(table, files)
         glob = sql_literal(str(table_glob(self.root, table, run, when, robot)))
         query = (
             f"SELECT * EXCLUDE (file_row_number) FROM read_parquet({glob}, "
