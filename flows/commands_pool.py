@@ -45,10 +45,15 @@ def cmd_migrate(args: argparse.Namespace) -> int:
     if not is_remote(args.storage) and not args.storage.is_dir():
         print(f"vlmvac migrate: storage {args.storage} is not a folder", file=sys.stderr)
         return 2
+    # a storage of the current layout is left as it is, read-only or not: no lock file either
+    current = is_remote(args.storage) or not old_layout(args.storage)
     try:
-        done = Migrated() if is_remote(args.storage) else migrate_layout(args.storage)
+        done = Migrated() if current else migrate_layout(args.storage)
     except MigrationBusy as e:
         print(f"vlmvac migrate: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"vlmvac migrate: cannot convert {args.storage}: {e}", file=sys.stderr)
         return 1
     moved = done.moved
     print(f"vlmvac migrate: {moved} partition{'' if moved == 1 else 's'} moved to robot-0")

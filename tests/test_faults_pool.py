@@ -382,6 +382,7 @@ def test_a_second_migrate_waits_for_the_first_or_says_so(
 ) -> None:
     import fcntl
 
+    from fixtures.faults import snapshot
     from test_pool_migrate import _old_storage
 
     from vlmvac.pool import migrate as migrate_mod
@@ -398,6 +399,10 @@ def test_a_second_migrate_waits_for_the_first_or_says_so(
         threading.Timer(0.5, held.close).start()  # the other one ends
         assert main(["migrate", "--storage", str(root)]) == 0
     assert "3 partitions moved" in capsys.readouterr().out
+    (root / migrate_mod.LOCK_NAME).unlink()
+    before = snapshot(root)
+    assert main(["migrate", "--storage", str(root)]) == 0  # now current: nothing written at all
+    assert snapshot(root) == before and "0 partitions moved" in capsys.readouterr().out
 
 
 @pytest.mark.slow
