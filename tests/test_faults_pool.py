@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import threading
 from pathlib import Path
 
 import duckdb
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from fixtures.faults import truncate
 from test_pool import sample_rows
@@ -167,6 +169,65 @@ def test_damage_inside_a_file_is_found_when_a_scan_fails(storage: Path) -> None:
     assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
 
 
+def _replaced(bad: Path, how: str) -> None:
+    """The partition file at `bad` replaced by a whole Parquet file that is not its table's."""
+    import pyarrow as pa
+
+    if how == "foreign":
+        pq.write_table(pa.table({"a": [1, 2], "b": ["x", "y"]}), bad)
+    elif how == "day as text":
+        t = pq.read_table(bad)
+        day = pa.array(["one"] * t.num_rows)
+        pq.write_table(t.set_column(t.schema.get_field_index("day"), "day", day), bad)
+    elif how == "another table's":
+        shutil.copy(bad.parents[4] / "frames" / bad.relative_to(bad.parents[3]), bad)
+    elif how == "no keys":
+        pq.write_table(pq.read_table(bad).drop_columns(["run_id", "day"]), bad)
+
+
+@pytest.mark.parametrize(
+    ("how", "says"),
+    [
+        ("foreign", "not a file of table experiences (it has a, b)"),
+        ("day as text", "its column day holds string where table experiences has int64"),
+        ("another table's", "not a file of table experiences (it has height, width"),
+        ("no keys", "not a file of table experiences (it has no run_id, day)"),
+    ],
+)
+def test_a_partition_of_another_schema_is_damage_where_it_is_read(
+    storage: Path, how: str, says: str, capsys: pytest.CaptureFixture
+) -> None:
+    from vlmvac.pool import check_partitions
+
+    bad = storage / "pool/experiences/robot_id=robot-0/run_id=naive-s0/day=2/part-0.parquet"
+    _replaced(bad, how)
+    for q in ("SELECT day, count(*) FROM experiences GROUP BY 1", "FROM experiences"):
+        with pytest.raises(DamagedPartitionError, match="run_id=naive-s0/day=2") as e:
+            query_readonly(storage, q)
+        assert says in str(e.value) and "table experiences, run naive-s0, day 2" in str(e.value)
+    assert query_readonly(storage, "SELECT count(*) FROM frames")[1] == [(16,)]
+    assert main(["sql", "SELECT count(*) FROM experiences", "--storage", str(storage)]) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and says in err and "Traceback" not in err
+    pool = Pool(storage)
+    assert pool.read("experiences", run_id="replay-s0").num_rows == 6
+    with pytest.raises(DamagedPartitionError, match=re.escape(says)):
+        pool.read("experiences", run_id="naive-s0")
+    with pytest.raises(DamagedPartitionError):
+        pool.sql("SELECT count(*) FROM experiences")
+    check_partitions(storage, "replay-s0")
+    with pytest.raises(DamagedPartitionError, match="run naive-s0, day 2"):
+        check_partitions(storage, "naive-s0")
+
+
+def test_a_partition_of_an_older_schema_still_reads(storage: Path) -> None:
+    part = storage / "pool/experiences/robot_id=robot-0/run_id=naive-s0/day=2/part-0.parquet"
+    pq.write_table(pq.read_table(part).drop_columns(["audit", "embedding"]), part)
+    rows = Pool(storage).read("experiences", run_id="naive-s0", day=2).to_pylist()
+    assert len(rows) == 3 and {r["audit"] for r in rows} == {None}
+    assert query_readonly(storage, "SELECT count(*) FROM experiences")[1] == [(12,)]
+
+
 # ---------------------------------------------------------------- temp files
 
 
@@ -259,3 +320,114 @@ def test_other_write_errors_are_not_called_a_full_disk(
     monkeypatch.setattr(store_mod.pq, "write_table", denied)
     with pytest.raises(PermissionError):
         Pool(storage).write_day("frames", "replay-s0", 1, sample_rows("frames", 2, 1, "replay-s0"))
+
+
+# ---------------------------------------------------------------- migrate over a current storage
+
+
+def _both_layouts(root: Path) -> tuple[Path, Path]:
+    """An old-layout storage whose frames day 1 also has a current partition of 8 rows:
+    (the old partition, the current one)."""
+    from test_pool import RUN
+    from test_pool_migrate import _old_storage
+
+    _old_storage(root)
+    current = root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1"
+    store_mod.write_partition(  # as a day writes it (Pool() refuses the old layout)
+        current / "part-0.parquet",
+        store_mod._with_keys("frames", "robot-0", RUN, 1, sample_rows("frames", 8, 1)),
+    )
+    old = root / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    return old, current / "part-0.parquet"
+
+
+def test_migrate_never_overwrites_a_partition_of_the_current_layout(tmp_path: Path, capsys) -> None:
+    from fixtures.faults import snapshot
+
+    root = tmp_path / "both"
+    old, current = _both_layouts(root)
+    before = current.read_bytes()
+    assert main(["migrate", "--storage", str(root)]) == 1
+    out, err = capsys.readouterr()
+    assert "2 partitions moved" in out  # frames day 2 and daily_metrics day 1
+    assert f"left {old}: {current} already holds other rows and is never overwritten" in err
+    assert current.read_bytes() == before and old.exists()
+    kept = snapshot(root)
+    assert main(["migrate", "--storage", str(root)]) == 1  # again: the same, nothing touched
+    assert snapshot(root) == kept and "0 partitions moved" in capsys.readouterr().out
+    shutil.rmtree(old.parent.parent)  # the user keeps the current one
+    assert Pool(root).read("frames", day=1).num_rows == 8
+
+
+def test_migrate_finishes_an_interrupted_move_whose_copy_is_whole(tmp_path: Path) -> None:
+    from test_pool import RUN
+    from test_pool_migrate import _old_storage
+
+    from vlmvac.pool import migrate_layout
+
+    root = _old_storage(tmp_path / "old")
+    old = root / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    new = (
+        root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
+    )
+    data = store_mod._with_keys("frames", "robot-0", RUN, 1, pq.read_table(old))
+    store_mod.write_partition(new, data)  # written, then killed before the old one went
+    done = migrate_layout(root)
+    assert (done.moved, done.kept, done.damaged) == (3, [], []) and not old.exists()
+    assert Pool(root).read("frames").num_rows == 6
+
+
+def test_a_second_migrate_waits_for_the_first_or_says_so(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import fcntl
+
+    from fixtures.faults import snapshot
+    from test_pool_migrate import _old_storage
+
+    from vlmvac.pool import migrate as migrate_mod
+
+    root = _old_storage(tmp_path / "old")
+    monkeypatch.setattr(migrate_mod, "LOCK_WAIT_S", 0.3)
+    with open(root / migrate_mod.LOCK_NAME, "a") as held:  # another migrate, mid-way
+        fcntl.flock(held, fcntl.LOCK_EX)
+        assert main(["migrate", "--storage", str(root)]) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "another `vlmvac migrate`" in err, err
+        assert len(list(root.glob("pool/*/run_id=*/day=*/part-0.parquet"))) == 3  # untouched
+        monkeypatch.setattr(migrate_mod, "LOCK_WAIT_S", 10.0)
+        threading.Timer(0.5, held.close).start()  # the other one ends
+        assert main(["migrate", "--storage", str(root)]) == 0
+    assert "3 partitions moved" in capsys.readouterr().out
+    (root / migrate_mod.LOCK_NAME).unlink()
+    before = snapshot(root)
+    assert main(["migrate", "--storage", str(root)]) == 0  # now current: nothing written at all
+    assert snapshot(root) == before and "0 partitions moved" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_on_s3_a_partition_of_another_schema_is_named_when_its_scan_fails(
+    s3_storage: str,
+) -> None:
+    import io
+
+    import pyarrow as pa
+
+    from vlmvac.pool import check_partitions
+
+    pool = Pool(s3_storage)
+    for run in ("replay-s0", "naive-s0"):
+        pool.write_day("experiences", run, 1, sample_rows("experiences", 3, 1, run))
+    bad = pool.partition_path("experiences", "naive-s0", 1)
+    t = pool.read("experiences", run_id="naive-s0")
+    t = t.set_column(t.schema.get_field_index("day"), "day", pa.array(["one"] * t.num_rows))
+    buf = io.BytesIO()
+    pq.write_table(t, buf)
+    bad.write_bytes(buf.getvalue())
+    says = "its column day holds string where table experiences has int64"
+    with pytest.raises(DamagedPartitionError, match=says) as e:
+        query_readonly(s3_storage, "SELECT day, count(*) FROM experiences GROUP BY 1")
+    assert str(e.value.path) == str(bad)
+    check_partitions(s3_storage, "replay-s0")
+    with pytest.raises(DamagedPartitionError, match=says):
+        check_partitions(s3_storage, "naive-s0")  # before a run's days
