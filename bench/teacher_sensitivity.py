@@ -67,6 +67,8 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
+    # on the diagonal the student knows what its teacher knows; above it, more
+    ax.plot([0, 1], [0, 1], ls="--", color="0.6", lw=1, label="student = teacher")
     for method in dict.fromkeys(r["method"] for r in rows):
         pts = sorted(
             (r["teacher_f1_vs_truth"], r["f1"])
@@ -76,7 +78,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=method)
     ax.set_xlabel("teacher's labels: F1 vs truth")
     ax.set_ylabel("student: F1 vs truth, days 4-9")
-    ax.invert_xaxis()
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
