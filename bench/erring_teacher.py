@@ -25,6 +25,7 @@ VARIANTS = {
     "none": [],
     "agreement": ["--label-check", "agreement"],
     "cleanlab": ["--label-check", "cleanlab"],
+    "anchored": ["--calibration", "anchored"],
     "paper": ["--teacher-profile", "paper"],
     "oracle": ["--teacher-profile", "oracle"],
 }

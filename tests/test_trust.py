@@ -81,3 +81,34 @@ def test_the_option_changes_what_is_trained_on(tmp_path) -> None:
         sizes[name] = buf.num_rows
     # at confidence 0 every box the student gives contradicts a label somewhere: fewer frames
     assert sizes["none"] > 0 and sizes["agreement"] < sizes["none"]
+
+
+def test_anchored_calibration_sees_through_labels_that_miss_right_predictions() -> None:
+    from vlmvac.student.calibration import anchor_reliability, fit_noisy_platt, fit_platt
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(0, 2, 4000)
+    right = rng.random(4000) < 1 / (1 + np.exp(-(1.5 * z + 1)))
+    confirmed = right & (rng.random(4000) < 0.8)  # a label confirms a right box 80% of the time
+    r = anchor_reliability(z, confirmed)
+    assert 0.7 < r < 0.85
+    truth, plain = fit_platt(z, right), fit_platt(z, confirmed)
+    anchored = fit_noisy_platt(z, confirmed, r)
+    sure = np.array([2.0, 2.5])  # where the student is sure, the plain map stays under 0.9
+    assert (plain(sure) < 0.87).all() and (anchored(sure) > 0.95).all()
+    assert np.abs(anchored(sure) - truth(sure)).max() < 0.03
+    assert anchor_reliability(z[:10], confirmed[:10]) == 1.0  # too few to tell
+
+
+def test_the_calibration_option_reaches_the_student_and_its_checkpoint(tmp_path) -> None:
+    from vlmvac.student import BuiltinStudent
+
+    for bad in ("truth", ""):
+        with pytest.raises(ConfigError, match="calibration"):
+            RunConfig(storage=tmp_path, calibration=bad)
+    cfg = RunConfig(storage=tmp_path, calibration="anchored", image_size=64)
+    s = BuiltinStudent.from_config(cfg)
+    assert s.calibration == "anchored"
+    s.save(tmp_path / "s.pt")
+    assert BuiltinStudent.load(tmp_path / "s.pt").calibration == "anchored"
+    assert BuiltinStudent.from_config(RunConfig(storage=tmp_path)).calibration == "labels"

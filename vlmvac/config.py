@@ -220,6 +220,13 @@ class RunConfig:
         ge=0.0,
         le=1.0,
     )
+    calibration: str = _opt(
+        "labels",
+        "built-in student: what its confidences are calibrated to (docs/teacher.md): labels (the "
+        "teacher's labels as they are, so 0.9 means 90% of them agree) or anchored (through the "
+        "labels' noise, estimated where the student is surest, so 0.9 means 90% right)",
+        choices=("labels", "anchored"),
+    )
     # replay
     embedder: str = _opt(
         "minilm",

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from vlmvac.metrics.detection import match_boxes
-from vlmvac.student.calibration import Platt, fit_platt
+from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
 from vlmvac.student.familiarity import Familiarity, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
 from vlmvac.student.model import StudentNet, decode
@@ -33,6 +33,9 @@ if TYPE_CHECKING:
 
 FORMAT_VERSION = 2
 FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
+# labels: Platt on the labels as they are (0.9 means 90% of the labels agree); anchored: through
+# the labels' noise, estimated where the student is surest (0.9 means 90% right).
+CALIBRATIONS = ("labels", "anchored")
 MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every training frame
 # What a pretrained base keeps: everything but the last layer of each head (as ultralytics keeps
 # every layer of a COCO YOLOv8n whose shape still fits a 2-class head).
@@ -70,6 +73,7 @@ class BuiltinStudent:
         input_size: int | None = None,
         train_threads: int | None = None,
         channel_shuffle: float = 0.0,
+        calibration: str = "labels",
     ):
         self.image_size = int(image_size)
         self.input_size = int(input_size or default_input_size(self.image_size))
@@ -86,6 +90,9 @@ class BuiltinStudent:
         self.bf16 = bf16_supported()
         self.train_threads = train_threads
         self.channel_shuffle = channel_shuffle
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}")
+        self.calibration = calibration
         with seeded(seed):
             self.net = StudentNet(**self.arch)
         self.net = self.net.to(memory_format=torch.channels_last).eval()
@@ -271,11 +278,20 @@ class BuiltinStudent:
             cand.append(logits[i][keep])
             correct.append(ok)
         c_avoid, c_suck = centre or (None, None)
-        self.cal_avoid = fit_platt(
-            np.concatenate(cand), np.concatenate(correct), prior=prior, centre=c_avoid
-        )
         _, is_suck = label_targets(labels, np.ones((len(labels), 2), np.float32))
-        self.cal_suck = fit_platt(suck, is_suck > 0.5, prior=prior, centre=c_suck)
+        fits = (
+            (np.concatenate(cand), np.concatenate(correct), c_avoid),
+            (suck, is_suck > 0.5, c_suck),
+        )
+        if self.calibration == "anchored":
+            self.cal_avoid, self.cal_suck = (
+                fit_noisy_platt(z, y, anchor_reliability(z, y), prior=prior, centre=c)
+                for z, y, c in fits
+            )
+        else:
+            self.cal_avoid, self.cal_suck = (
+                fit_platt(z, y, prior=prior, centre=c) for z, y, c in fits
+            )
 
     def save(self, path: str | Path) -> None:
         """Weights, image size and calibration in one torch.save file (weights_only-loadable)."""
@@ -301,6 +317,7 @@ class BuiltinStudent:
                     "pos_radius": self.pos_radius,
                     "input_size": self.input_size,
                     "channel_shuffle": self.channel_shuffle,
+                    "calibration": self.calibration,
                 },
             },
             Path(path),
@@ -338,8 +355,8 @@ class BuiltinStudent:
     def from_config(cls, cfg: RunConfig, base: Path | None = None) -> BuiltinStudent:
         """The run's base: the pretrained `base` with fresh heads, or random init (None)."""
         if base is None:
-            return cls(image_size=cfg.image_size, seed=cfg.seed)
-        return cls.from_base(base, cfg.image_size, seed=cfg.seed)
+            return cls(image_size=cfg.image_size, seed=cfg.seed, calibration=cfg.calibration)
+        return cls.from_base(base, cfg.image_size, seed=cfg.seed, calibration=cfg.calibration)
 
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
@@ -350,7 +367,12 @@ class BuiltinStudent:
 
     @classmethod
     def from_base(
-        cls, path: str | Path, image_size: int, seed: int = 0, threads: int | None = None
+        cls,
+        path: str | Path,
+        image_size: int,
+        seed: int = 0,
+        threads: int | None = None,
+        calibration: str = "labels",
     ) -> BuiltinStudent:
         """A new student on a pretrained backbone (`vlmvac pretrain`) with fresh suck/avoid heads.
 
@@ -358,7 +380,8 @@ class BuiltinStudent:
         suck head start from the run's seed, so the new student is unsure of everything.
         """
         d = torch.load(Path(path), map_location="cpu", weights_only=True)
-        s = cls(image_size, seed=seed, threads=threads, **d["student_options"])
+        options = {**d["student_options"], "calibration": calibration}
+        s = cls(image_size, seed=seed, threads=threads, **options)
         state = s.net.state_dict()
         kept = {
             k: v

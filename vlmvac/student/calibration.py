@@ -30,6 +30,53 @@ class Platt:
         return cls(float(d["a"]), float(d["b"]))
 
 
+def anchor_reliability(
+    logits: np.ndarray, correct: np.ndarray, top: float = 0.1, min_n: int = 20
+) -> float:
+    """How often the labels confirm the predictions the model is surest of: the observed
+    precision of the top `top` share of scores (at least `min_n`), in [0.5, 1].
+
+    The anchor-point estimate of label noise (Liu & Tao 2016; Patrini et al. 2017): where the
+    model is surest it is almost always right, so a label that disagrees there is the label's
+    error. 1.0 when there are too few scores to tell.
+    """
+    z = np.asarray(logits, np.float64).reshape(-1)
+    y = np.asarray(correct, bool).reshape(-1)
+    k = max(min_n, int(round(top * len(z))))
+    if len(z) < 2 * min_n:
+        return 1.0
+    best = np.argsort(-z, kind="stable")[:k]
+    return float(np.clip((y[best].sum() + 0.5) / (k + 1.0), 0.5, 1.0))
+
+
+def fit_noisy_platt(
+    logits: np.ndarray,
+    correct: np.ndarray,
+    reliability: float,
+    prior: float = 0.1,
+    centre: Platt | None = None,
+) -> Platt:
+    """Platt scaling through label noise: a label confirms a right prediction with probability
+    `reliability`, so P(confirmed) = reliability * sigmoid(a * logit + b) (forward correction,
+    Patrini et al. 2017); the map returned is the one of the true precision."""
+    from scipy.optimize import minimize
+
+    z = np.asarray(logits, np.float64).reshape(-1)
+    y = np.asarray(correct, bool).reshape(-1).astype(np.float64)
+    w0 = np.array([1.0, 0.0]) if centre is None else np.array([centre.a, centre.b])
+    r = float(np.clip(reliability, 1e-3, 1.0))
+
+    def objective(w: np.ndarray) -> float:
+        q = np.clip(r * _sigmoid(w[0] * z + w[1]), 1e-9, 1 - 1e-9)
+        nll = -(y * np.log(q) + (1 - y) * np.log1p(-q)).sum()
+        return float(nll + 0.5 * prior * ((w - w0) ** 2).sum())
+
+    w = minimize(objective, w0, method="L-BFGS-B", bounds=[(1e-3, None), (None, None)]).x
+    if not np.isfinite(w).all():
+        return centre or Platt()
+    return Platt(float(w[0]), float(w[1]))
+
+
 def fit_platt(
     logits: np.ndarray,
     correct: np.ndarray,
