@@ -16,23 +16,10 @@ class RunConfigChanged(ValueError):
     """A run with finished days asked to go on under settings that change its results."""
 
 
-def register_run(
-    cfg: RunConfig, pool: Pool | None = None, day: int | None = None, restart: bool = False
-) -> None:
-    """Record the run's configuration (so `serve` and `report` can find it).
-
-    RunConfigChanged when days other than `day` finished under settings that change results,
-    unless `restart` (a backfill redoing every day from day 1, as `--force` does).
-    """
-    pool = pool or Pool(cfg.storage, cfg.robot_id)
-    if not restart:
-        check_unchanged(cfg, pool, day)
-    record_run(cfg, pool)
-
-
 def record_run(cfg: RunConfig, pool: Pool | None = None) -> None:
-    """Write the run's configuration to `runs` (replacing the stored one), unchecked: a day
-    does so once its own rows are about to be written (`register_run` checks first)."""
+    """Write the run's configuration to `runs` (replacing the stored one), so `serve` and
+    `report` find it; unchecked: a day does so once its own rows are about to be written, after
+    `check_unchanged` passed at its start."""
     pool = pool or Pool(cfg.storage, cfg.robot_id)
     keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0, cfg.robot_id)
     pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
