@@ -3,7 +3,7 @@ knows, and do fewer queries follow? Replay at the sensitivity sweep's budget, pe
 
 python bench/erring_teacher.py --storage /tmp/erring --seeds 0,1,2 --variant none
 python bench/erring_teacher.py --storage /tmp/erring --seeds 0,1,2 --variant agreement
-python bench/erring_teacher.py --storage /tmp/erring --summary      # every variant run so far
+python bench/erring_teacher.py --storage /tmp/erring --summary --seeds 0,1,2   # those seeds' rows
 
 A variant is a name and the backfill options it adds (VARIANTS); each runs in a storage folder
 of its own, sharing one pretrained base. Prints one JSON line per (variant, seed): the student's
@@ -26,6 +26,8 @@ VARIANTS = {
     "agreement": ["--label-check", "agreement"],
     "cleanlab": ["--label-check", "cleanlab"],
     "anchored": ["--calibration", "anchored"],
+    "paper-anchored": ["--teacher-profile", "paper", "--calibration", "anchored"],
+    "oracle-anchored": ["--teacher-profile", "oracle", "--calibration", "anchored"],
     "paper": ["--teacher-profile", "paper"],
     "oracle": ["--teacher-profile", "oracle"],
 }
@@ -72,11 +74,15 @@ def rows(storage: Path, variant: str) -> list[dict]:
     return out
 
 
-def summary(storage: Path) -> None:
-    """Every variant's rows, means, and paired differences to `none` on shared seeds."""
+def summary(storage: Path, seeds: set[int] | None = None) -> None:
+    """Every variant's rows, means, and paired differences to `none` on shared seeds (only
+    `seeds`, when given)."""
     from vlmvac.analysis.stats import paired_difference
 
     found = {v: rows(storage, v) for v in VARIANTS if (storage / v).exists()}
+    if seeds is not None:
+        found = {v: [r for r in rs if r["seed"] in seeds] for v, rs in found.items()}
+        found = {v: rs for v, rs in found.items() if rs}
     for v, rs in found.items():
         for r in rs:
             print(json.dumps({k: round(x, 4) if isinstance(x, float) else x for k, x in r.items()}))
@@ -105,7 +111,7 @@ def main() -> None:
         wall = run(args.variant, args.storage, args.seeds, args.workers)
         print(f"{args.variant} seeds {args.seeds}: {wall:.0f} s", file=sys.stderr)
     if args.summary or args.variant:
-        summary(args.storage)
+        summary(args.storage, {int(s) for s in args.seeds.split(",")} if args.summary else None)
 
 
 if __name__ == "__main__":
