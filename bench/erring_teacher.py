@@ -22,9 +22,9 @@ from pathlib import Path
 
 BUDGET = ["--days", "9", "--frames-per-day", "135", "--epochs", "10", "--methods", "replay"]
 VARIANTS = {
-    "none": [],
-    "agreement": ["--label-check", "agreement"],
-    "cleanlab": ["--label-check", "cleanlab"],
+    "none": ["--calibration", "labels"],
+    "agreement": ["--label-check", "agreement", "--calibration", "labels"],
+    "cleanlab": ["--label-check", "cleanlab", "--calibration", "labels"],
     "anchored": ["--calibration", "anchored"],
     "paper-anchored": ["--teacher-profile", "paper", "--calibration", "anchored"],
     "oracle-anchored": ["--teacher-profile", "oracle", "--calibration", "anchored"],

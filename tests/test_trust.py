@@ -101,14 +101,20 @@ def test_anchored_calibration_sees_through_labels_that_miss_right_predictions() 
 
 
 def test_the_calibration_option_reaches_the_student_and_its_checkpoint(tmp_path) -> None:
-    from vlmvac.student import BuiltinStudent
+    from vlmvac.student import BuiltinStudent, checkpoint_path, load_student
 
     for bad in ("truth", ""):
         with pytest.raises(ConfigError, match="calibration"):
             RunConfig(storage=tmp_path, calibration=bad)
-    cfg = RunConfig(storage=tmp_path, calibration="anchored", image_size=64)
+    default = RunConfig(storage=tmp_path).calibration
+    other = next(c for c in ("labels", "anchored") if c != default)
+    cfg = RunConfig(storage=tmp_path, calibration=other, image_size=64)
     s = BuiltinStudent.from_config(cfg)
-    assert s.calibration == "anchored"
+    assert s.calibration == other
     s.save(tmp_path / "s.pt")
-    assert BuiltinStudent.load(tmp_path / "s.pt").calibration == "anchored"
-    assert BuiltinStudent.from_config(RunConfig(storage=tmp_path)).calibration == "labels"
+    assert BuiltinStudent.load(tmp_path / "s.pt").calibration == other
+    assert BuiltinStudent.from_config(RunConfig(storage=tmp_path)).calibration == default
+    # a checkpoint is refitted under the run's calibration, whatever it was saved with
+    checkpoint_path(cfg, 1).parent.mkdir(parents=True)
+    s.save(checkpoint_path(cfg, 1))
+    assert load_student(RunConfig(storage=tmp_path, image_size=64), 1).calibration == default

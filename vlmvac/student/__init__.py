@@ -97,7 +97,7 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
         )
     try:
         with local_copy(path) as local:
-            return (cls or STUDENTS[cfg.student]).load(
+            student = (cls or STUDENTS[cfg.student]).load(
                 local, image_size=cfg.image_size, device=cfg.device
             )
     except Exception as e:  # torch's errors never name the file
@@ -105,6 +105,9 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
             f"the student checkpoint of run {cfg.run_id} day {day} at {path} does not load "
             f"({type(e).__name__}: {str(e)[:200]}); delete it and run day {day} again"
         ) from None
+    if hasattr(student, "calibration"):  # tonight's fit follows the run, not an older file
+        student.calibration = cfg.calibration
+    return student
 
 
 class CheckpointError(RuntimeError):
