@@ -7,6 +7,8 @@ python tests/scripts/core_only.py STORAGE    # exit 0: the default path needs no
 """
 
 import sys
+from importlib.abc import Loader
+from importlib.machinery import ModuleSpec
 from importlib.metadata import PackageNotFoundError, packages_distributions, requires
 
 from packaging.requirements import Requirement
@@ -48,11 +50,26 @@ class CoreOnly:
     def find_spec(self, name, path=None, target=None):
         top = name.split(".")[0]
         if top in self.blocked:
-            self.refused.add(top)
-            raise ModuleNotFoundError(
-                f"No module named {name!r} (not a core requirement)", name=name
-            )
+            # a spec with no origin whose loading fails: `import` raises ModuleNotFoundError, and
+            # a probe such as torch._dynamo's `find_spec(...).origin` sees nothing to skip
+            return ModuleSpec(name, _Refused(self), origin=None)
         return None
+
+
+class _Refused(Loader):
+    """Loads nothing: importing a refused module raises ModuleNotFoundError."""
+
+    def __init__(self, guard: CoreOnly) -> None:
+        self.guard = guard
+
+    def create_module(self, spec):
+        self.guard.refused.add(spec.name.split(".")[0])
+        raise ModuleNotFoundError(
+            f"No module named {spec.name!r} (not a core requirement)", name=spec.name
+        )
+
+    def exec_module(self, module) -> None:  # never reached: create_module raises
+        raise ModuleNotFoundError(module.__name__)
 
 
 if __name__ == "__main__":
