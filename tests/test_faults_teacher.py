@@ -228,9 +228,9 @@ def test_a_few_failures_leave_the_day_not_done_and_a_rerun_asks_them_again(
         assert len(stub.requests) - n == 2
         assert (row["failed"], row["queries"]) == (0, 6) and day_done(cfg, 1)
     exp = Pool(cfg.storage).read("experiences").to_pylist()
-    # every frame answered; "nails" on a frame without nails may get no box (never invented)
+    # every frame answered; "nails" on a frame without nails gets no box (never invented)
     assert len(exp) == 6 and {e["status"] for e in exp} <= {"ok", "no_box"}
-    assert "ok" in {e["status"] for e in exp}
+    assert all(e["raw_answer"] == GOOD for e in exp)
 
 
 def test_past_the_failure_threshold_the_day_fails(tmp_path: Path) -> None:
