@@ -28,8 +28,8 @@ VARIANTS = {
     "anchored": ["--calibration", "anchored"],
     "paper-anchored": ["--teacher-profile", "paper", "--calibration", "anchored"],
     "oracle-anchored": ["--teacher-profile", "oracle", "--calibration", "anchored"],
-    "paper": ["--teacher-profile", "paper"],
-    "oracle": ["--teacher-profile", "oracle"],
+    "paper": ["--teacher-profile", "paper", "--calibration", "labels"],
+    "oracle": ["--teacher-profile", "oracle", "--calibration", "labels"],
 }
 EVAL, LATE = range(4, 10), range(7, 10)
 
