@@ -221,10 +221,11 @@ class RunConfig:
         le=1.0,
     )
     calibration: str = _opt(
-        "labels",
-        "built-in student: what its confidences are calibrated to (docs/teacher.md): labels (the "
-        "teacher's labels as they are, so 0.9 means 90% of them agree) or anchored (through the "
-        "labels' noise, estimated where the student is surest, so 0.9 means 90% right)",
+        "anchored",
+        "built-in student: what its confidences are calibrated to (docs/teacher.md): anchored "
+        "(through the labels' noise, estimated where the student is surest, so 0.9 means 90% "
+        "right) or labels (the teacher's labels as they are, so 0.9 means 90% of them agree; "
+        "the default before 2026-12-23)",
         choices=("labels", "anchored"),
     )
     # replay

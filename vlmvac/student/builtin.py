@@ -73,7 +73,7 @@ class BuiltinStudent:
         input_size: int | None = None,
         train_threads: int | None = None,
         channel_shuffle: float = 0.0,
-        calibration: str = "labels",
+        calibration: str = "anchored",
     ):
         self.image_size = int(image_size)
         self.input_size = int(input_size or default_input_size(self.image_size))
@@ -372,7 +372,7 @@ class BuiltinStudent:
         image_size: int,
         seed: int = 0,
         threads: int | None = None,
-        calibration: str = "labels",
+        calibration: str = "anchored",
     ) -> BuiltinStudent:
         """A new student on a pretrained backbone (`vlmvac pretrain`) with fresh suck/avoid heads.
 
