@@ -60,9 +60,10 @@ def test_cleanlab_flags_a_label_its_predictions_disagree_with() -> None:
     labels = [avoid() if i % 2 else suck() for i in range(40)]
     preds = [seen(i) for i in range(40)]
     labels[1] = avoid(ELSEWHERE)  # a box put where no item is; the student boxes the item
-    keep = CleanlabCheck().keep(labels, preds)
+    assert CleanlabCheck().threshold == 0.1  # cleanlab's own issues_from_scores default
+    keep = CleanlabCheck(threshold=0.3).keep(labels, preds)
     assert keep.dtype == bool and len(keep) == 40
-    assert not keep[1] and keep.sum() >= 35
+    assert not keep[1] and keep.sum() == 39
 
 
 def test_the_option_changes_what_is_trained_on(tmp_path) -> None:

@@ -7,8 +7,8 @@ days only) and stored with the frame (`frames.pred_*`), so a check costs no extr
 none       every answer (the paper)
 agreement  hold out an answer the gating student confidently contradicts (co-teaching's and
            Unbiased Teacher's agreement idea, against our own student)
-cleanlab   hold out the answers cleanlab's object-detection `find_label_issues` flags from the
-           same predictions (Tkachenko et al. 2023, "ObjectLab")
+cleanlab   hold out the answers whose cleanlab object-detection label quality score from the
+           same predictions is 0.1 or less (Tkachenko et al. 2023, "ObjectLab")
 """
 
 from __future__ import annotations
@@ -71,15 +71,21 @@ class Agreement:
 
 
 class CleanlabCheck:
-    """Hold out the answers cleanlab's object-detection label-issue finder flags, from the gating
-    student's predictions (cleanlab: `pip install cleanlab`, in the dev extra)."""
+    """Hold out the answers whose cleanlab object-detection label quality score, from the gating
+    student's predictions, is at or under `threshold` (cleanlab: `pip install cleanlab`, in the
+    dev extra)."""
 
     name = "cleanlab"
 
+    def __init__(self, threshold: float = 0.1):
+        self.threshold = float(threshold)
+
     def keep(self, labels: Sequence[Label], preds: Sequence[Detections]) -> np.ndarray:
-        """False where cleanlab finds a label issue (overlooked, swapped or badly placed box)."""
+        """False where cleanlab scores the label as an issue (overlooked, swapped or badly
+        placed box). `rank.get_label_quality_scores`, not `filter.find_label_issues`: the latter
+        forks a multiprocessing pool, which crashes in a process that runs Prefect's threads."""
         try:
-            from cleanlab.object_detection.filter import find_label_issues
+            from cleanlab.object_detection.rank import get_label_quality_scores
         except ImportError as e:
             raise RuntimeError(
                 "--label-check cleanlab needs cleanlab: pip install 'vlmvac[clean]'"
@@ -90,8 +96,8 @@ class CleanlabCheck:
             {"bboxes": lab.boxes.astype(np.float32), "labels": lab.classes.astype(np.int64)}
             for lab in labels
         ]
-        issues = find_label_issues(given, [_per_class(p) for p in preds])
-        return ~np.asarray(issues, bool)
+        scores = get_label_quality_scores(given, [_per_class(p) for p in preds], verbose=False)
+        return np.asarray(scores) > self.threshold
 
 
 def _per_class(p: Detections) -> np.ndarray:
