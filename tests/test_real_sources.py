@@ -48,6 +48,7 @@ def test_folder_day_with_openai_teacher_and_owlvit(tmp_path, monkeypatch):
             teacher_model="gpt-4o",
             grounder="owlvit",
             grounder_model=owl,
+            grounding_threshold=0.0,  # a random tiny model scores its proposals near 0
         )
         row = steps.Day.run(cfg, 1)
         assert len(stub.requests) == 4

@@ -221,8 +221,10 @@ def test_pretrain_builds_a_cached_yolov8n_base_with_a_fresh_head(
     assert head and all(state[k].shape == (2,) for k in head)
     frames = make_frames(0, ROOMS[0], 8, 64, tag="t")
     assert max(d.max_score for d in base.predict([f.image for f in frames])) < 0.9
-    # the COCO path is the user's own file, not a built base
-    assert _cli(["pretrain", "--student-weights", str(tmp_path / "yolov8n.pt")], tmp_path) == 2
+    # the COCO path is the user's own file, not a built base: a missing one is refused up front
+    with pytest.raises(SystemExit) as e:
+        _cli(["pretrain", "--student-weights", str(tmp_path / "yolov8n.pt")], tmp_path)
+    assert e.value.code == 2 and "no file" in capsys.readouterr().err
 
 
 @pytest.mark.slow
