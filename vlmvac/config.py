@@ -211,8 +211,8 @@ class RunConfig:
         "none",
         "which stored answers the buffer may train on (docs/teacher.md): none (every one, the "
         "paper), agreement (hold out answers the gating student contradicts at "
-        "--label-check-conf) or cleanlab (hold out what cleanlab's object-detection label-issue "
-        "finder flags from the gating student's predictions)",
+        "--label-check-conf) or cleanlab (hold out answers whose cleanlab object-detection label "
+        "quality score from the gating student's predictions is 0.1 or less; the clean extra)",
     )
     label_check_conf: float = _opt(
         0.5,
@@ -224,8 +224,7 @@ class RunConfig:
         "anchored",
         "built-in student: what its confidences are calibrated to (docs/teacher.md): anchored "
         "(through the labels' noise, estimated where the student is surest, so 0.9 means 90% "
-        "right) or labels (the teacher's labels as they are, so 0.9 means 90% of them agree; "
-        "the default before 2026-12-23)",
+        "right) or labels (the teacher's labels as they are, so 0.9 means 90% of them agree)",
         choices=("labels", "anchored"),
     )
     # replay
