@@ -12,6 +12,7 @@ import numpy as np
 
 from vlmvac.analysis.forgetting import forgetting_by_run
 from vlmvac.metrics.detection import PRF1, match
+from vlmvac.pool.rows import detections_from_row
 from vlmvac.storage import StoragePath
 from vlmvac.types import Detections, Label
 
@@ -99,12 +100,7 @@ def _finite(v) -> bool:
 _DAY_OF_ID = re.compile(r"-d(\d+)-\d+$")
 
 
-def detections_of(row: Mapping) -> Detections:
-    """A frames-table row's stored detections (`pred_*`) as Detections."""
-    boxes = np.asarray(row.get("pred_boxes") or [], np.float32).reshape(-1, 4)
-    scores = np.asarray(row.get("pred_scores") or [], np.float32)
-    classes = np.asarray(row.get("pred_classes") or [], np.int64)
-    return Detections(boxes, scores, classes)
+detections_of = detections_from_row  # a frames-table row's stored detections (`pred_*`)
 
 
 def scored_rows(rows: Sequence[Mapping], truth: Callable[[str, int], Label | None]) -> list:

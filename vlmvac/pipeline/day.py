@@ -32,7 +32,7 @@ from vlmvac.pipeline.records import Buffer, Counts, Gated, Ingested, Scores, Tra
 from vlmvac.pipeline.runs import check_unchanged, record_run
 from vlmvac.pool import refresh_catalog, rows
 from vlmvac.replay import Candidates
-from vlmvac.replay.trust import TrustAll, detections_from_row
+from vlmvac.replay.trust import TrustAll
 from vlmvac.sources import NoFramesDecoded
 from vlmvac.sources.world import home_for, make_frames
 from vlmvac.student import checkpoint_path, load_student, make_student, save_student
@@ -343,7 +343,7 @@ class Day:
         if check.name == TrustAll.name or not found:
             return found
         frames = self.backends.pool.read("frames", run_id=self.cfg.run_id).to_pylist()
-        pred = {(r["day"], r["frame_id"]): detections_from_row(r) for r in frames}
+        pred = {(r["day"], r["frame_id"]): rows.detections_from_row(r) for r in frames}
         none = Detections.empty()
         preds = [pred.get((r["day"], r["frame_id"]), none) for r in found]
         keep = check.keep([rows.label_from_row(r) for r in found], preds)

@@ -1,4 +1,4 @@
-"""Rows of the pool tables as the day writes them, and labels read back from experience rows.
+"""Rows of the pool tables as the day writes them, and labels and detections read back.
 
 Columns left out are null (or, for `created_at`, now): see `schema.py` for every column.
 """
@@ -6,6 +6,7 @@ Columns left out are null (or, for `created_at`, now): see `schema.py` for every
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any
 
@@ -113,6 +114,14 @@ def label_from_row(row: dict) -> Label:
     boxes = np.asarray(row["boxes"] or [], np.float32).reshape(-1, 4)
     classes = np.asarray(row["classes"] or [], np.int64)
     return Label(row["item"], row["action"], int(row["count"] or 0), row["floor"], boxes, classes)
+
+
+def detections_from_row(row: Mapping) -> Detections:
+    """The gating student's detections stored with a frame (`frames.pred_*`)."""
+    boxes = np.asarray(row.get("pred_boxes") or [], np.float32).reshape(-1, 4)
+    scores = np.asarray(row.get("pred_scores") or [], np.float32)
+    classes = np.asarray(row.get("pred_classes") or [], np.int64)
+    return Detections(boxes, scores, classes)
 
 
 def buffer_row(keys: dict, frame_id: str, sha: str, cluster: int | None, source_day: int) -> dict:

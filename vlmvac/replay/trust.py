@@ -107,12 +107,3 @@ def _per_class(p: Detections) -> np.ndarray:
         mine = p.classes == k
         out[k] = np.concatenate([p.boxes[mine], p.scores[mine, None]], axis=1).astype(np.float32)
     return out
-
-
-def detections_from_row(row: dict) -> Detections:
-    """The gating student's predictions stored with a frame (`frames.pred_*`)."""
-    return Detections(
-        np.asarray(row["pred_boxes"] or [], np.float32).reshape(-1, 4),
-        np.asarray(row["pred_scores"] or [], np.float32),
-        np.asarray(row["pred_classes"] or [], np.int64),
-    )

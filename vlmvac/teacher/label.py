@@ -41,22 +41,6 @@ def keep_boxes(
     return b[ok][:n].astype(np.float32), s[ok][:n].astype(np.float32)
 
 
-def below_threshold(
-    boxes: np.ndarray | None,
-    scores: np.ndarray | None,
-    image_hw: tuple[int, int],
-    threshold: float = GROUND_THRESHOLD,
-) -> np.ndarray:
-    """The grounder's non-empty proposals scored under the threshold (never a label)."""
-    if boxes is None or scores is None:
-        return np.zeros((0, 4), np.float32)
-    h, w = int(image_hw[0]), int(image_hw[1])
-    b = np.clip(np.asarray(boxes, np.float32).reshape(-1, 4), 0, np.array([w, h, w, h]))
-    s = np.asarray(scores, np.float32).reshape(-1)
-    ok = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1]) & (s < threshold)
-    return b[ok].astype(np.float32)
-
-
 def to_label(
     parsed: ParsedAnswer,
     boxes: np.ndarray | None,
