@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from vlmvac.sources.world import WORLDS
 from vlmvac.teacher import (
     PROMPT_TEMPLATE,
     PROMPT_VERSION,
@@ -30,7 +31,7 @@ from vlmvac.teacher import (
     throttled,
     to_label,
 )
-from vlmvac.teacher.simulated import ITEM_ACTION, ITEM_SYNONYMS, canonical_floor
+from vlmvac.teacher.simulated import canonical_floor
 from vlmvac.types import AVOID, SUCK, Frame, Label, full_frame_box
 
 torch.set_num_threads(1)
@@ -44,7 +45,7 @@ ROOM_OF = {
 
 def make_frame(i: int, item: str = "nails", count: int = 2, floor: str = "wooden floor") -> Frame:
     """A 64x64 frame whose truth follows the world's conventions (suck: one full-frame box)."""
-    action = ITEM_ACTION[item]
+    action = WORLDS["paper"].action[item]
     if action == "suck":
         boxes, classes, count = full_frame_box(64, 64), np.array([SUCK]), 1
     else:
@@ -55,7 +56,7 @@ def make_frame(i: int, item: str = "nails", count: int = 2, floor: str = "wooden
 
 
 def world_frames(n: int) -> list[Frame]:
-    items = list(ITEM_SYNONYMS)
+    items = list(WORLDS["paper"].item_names)
     out = []
     for i in range(n):
         item = items[i % len(items)]

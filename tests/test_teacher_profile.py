@@ -11,7 +11,7 @@ import pytest
 from vlmvac.config import ConfigError, RunConfig
 from vlmvac.metrics.detection import box_iou
 from vlmvac.pipeline.backends import GROUNDERS, TEACHERS
-from vlmvac.sources.world import home_for, make_day
+from vlmvac.sources.world import WORLDS, home_for, make_day
 from vlmvac.teacher import (
     AnswerParseError,
     CachedTeacher,
@@ -360,7 +360,7 @@ def test_the_large_world_gets_the_same_error_model() -> None:
     assert 0.2 < changed < 0.9
     vlm = SimulatedVLM(0, 0.0, "large", only("confusion", 1.0))
     confusable = [f for f in frames if prof.look_alikes(f.truth.item, "large")]
-    assert {f.truth.item for f in confusable} - set(prof.WORLD_ITEMS["paper"])
+    assert {f.truth.item for f in confusable} - set(WORLDS["paper"].categories)
     for f in confusable:
         said = canonical_item(parse_answer(vlm.answer(f)).item)
         assert said in prof.look_alikes(f.truth.item, "large"), (f.truth.item, said)

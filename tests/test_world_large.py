@@ -17,11 +17,10 @@ from vlmvac.sources.world.large.items import (
     LARGE_FINISH,
     LARGE_SIZE,
 )
+from vlmvac.sources.world.large.names import LARGE_FLOOR_SYNONYMS, LARGE_ITEM_SYNONYMS
 from vlmvac.sources.world.large.world import LARGE_COMMON, LARGE_DAYS, MIN_GAP, visit_schedule
 from vlmvac.sources.world.pretrain import PRETRAIN_CATEGORIES, PRETRAIN_FLOORS
 from vlmvac.teacher.simulated import (
-    LARGE_FLOOR_SYNONYMS,
-    LARGE_ITEM_SYNONYMS,
     SimulatedVLM,
     canonical_floor,
     canonical_item,

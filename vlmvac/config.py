@@ -3,8 +3,9 @@
 Each field carries its help and its checks in `metadata` (`help`, and `ge`/`gt`/`le` bounds or
 `choices`; `results=False` for a field that never changes a run's results, which a finished run
 may change); the CLI is generated from them. A leaf: backend names (method, teacher, grounder,
-embedder, student, image features, source) are checked against the registries, and the grounder
-left to the teacher is filled in, by `vlmvac.pipeline.backends.check`, where configs are made.
+embedder, student, image features, label check, world, source) are checked against the
+registries, and the grounder left to the teacher is filled in, by
+`vlmvac.pipeline.backends.check`, where configs are made.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from vlmvac.storage import StoragePath, location
 PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
-WORLDS = ("paper", "large")
 DEVICES = ("cpu", "cuda")
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # safe as one directory name
@@ -80,7 +80,6 @@ class RunConfig:
         "synthetic world: paper (the paper's 3 rooms, 9-day cycle) or large (12 floors, 33 "
         "categories, rooms recurring irregularly over 30 days with long gaps; runs are named "
         "large-METHOD-sSEED)",
-        choices=WORLDS,
     )
     frames_per_day: int = _opt(270, "frames per virtual day (the paper: about 270)", ge=1)
     image_size: int = _opt(

@@ -37,6 +37,7 @@ from vlmvac.replay import (
 )
 from vlmvac.replay.trust import Agreement, CleanlabCheck, LabelCheck, TrustAll
 from vlmvac.sources import SOURCES, make_source, parse_source
+from vlmvac.sources.world import WORLDS
 from vlmvac.student import STUDENTS
 from vlmvac.teacher import (
     DEFAULT_MODEL,
@@ -145,6 +146,7 @@ REGISTRIES: dict[str, Registry[Any]] = {
     "image_features": IMAGE_FEATURES,
     "student": STUDENTS,
     "label_check": LABEL_CHECKS,
+    "world": WORLDS,
 }
 
 

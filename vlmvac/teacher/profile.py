@@ -16,11 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from vlmvac.sources.world import ACTION, CATEGORIES
+from vlmvac.sources.world import WORLDS
 from vlmvac.sources.world.large.floors import FLOOR_KIND, FLOOR_PATTERNED
 from vlmvac.sources.world.large.items import (
-    LARGE_ACTION,
-    LARGE_CATEGORIES,
     LARGE_FINISH,
     LARGE_SIZE,
     TRANSLUCENT,
@@ -83,8 +81,6 @@ AMBIGUOUS = frozenset(
 )
 # Hallucinated items: what a VLM "sees" in a busy pattern (small avoid items).
 HALLUCINATED = ("nails", "paperclip", "ring", "lego", "puzzle piece", "earring", "pill")
-WORLD_ITEMS = {"paper": CATEGORIES, "large": LARGE_CATEGORIES}
-WORLD_ACTION = {"paper": ACTION, "large": LARGE_ACTION}
 
 
 def _knob(default: float, source: str, rate: bool = True) -> Any:
@@ -264,13 +260,13 @@ def is_busy(floor: str) -> bool:
 
 def look_alikes(item: str, world: str) -> tuple[str, ...]:
     """The item's look-alikes that exist in `world`."""
-    have = set(WORLD_ITEMS[world])
+    have = set(WORLDS[world].categories)
     return tuple(c for c in LOOK_ALIKES.get(item, ()) if c in have)
 
 
 def action_in(item: str, world: str) -> str | None:
     """The world's action for a category (None: not one of the world's)."""
-    return WORLD_ACTION[world].get(item)
+    return WORLDS[world].action.get(item)
 
 
 # ---- what the teacher sees in the pixels

@@ -10,92 +10,13 @@ import random
 
 import numpy as np
 
+from vlmvac.sources.world import WORLDS
 from vlmvac.teacher import profile as prof
 from vlmvac.teacher.base import TeacherReply
 from vlmvac.teacher.parse import NONE_ITEM, normalise_item
 from vlmvac.teacher.profile import TeacherProfile, make_profile
 from vlmvac.teacher.prompt import PROMPT_VERSION
 from vlmvac.types import Frame, Label
-
-# Canonical world names → the ways a VLM names them (the canonical name first).
-ITEM_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "crumbs": ("crumbs", "food crumbs", "bread crumbs", "crumb"),
-    "sprinkles": ("sprinkles", "candy sprinkles", "colorful sprinkles"),
-    "NONE": ("NONE", "nothing", "none"),
-    "pet feces": ("pet feces", "dog poop", "pet waste"),
-    "ring": ("ring", "gold ring", "metal ring"),
-    "chair leg": ("chair leg", "table leg", "furniture leg"),
-    "socks": ("socks", "sock"),
-    "puzzle piece": ("puzzle piece", "jigsaw piece", "puzzle pieces"),
-    "paperclip": ("paperclip", "paper clip", "paper clips"),
-    "USB drive": ("USB drive", "flash drive", "usb stick"),
-    "nails": ("nails", "screws", "nail"),
-    "lego": ("lego", "lego brick", "toy brick"),
-}
-FLOOR_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "gray carpet": ("gray carpet", "grey carpet", "gray rug"),
-    "wooden floor": ("wooden floor", "hardwood", "wood floor"),
-    "zigzag carpet": ("zigzag carpet", "blue and orange chevron carpet", "patterned carpet"),
-}
-ITEM_ACTION = {
-    c: ("suck" if c in ("crumbs", "sprinkles", "NONE") else "avoid") for c in ITEM_SYNONYMS
-}
-# The large world's (`--world large`): more names for the paper's items and floors, and names
-# for the new ones; a VLM names one thing many ways, and the clusters have to cope with it.
-LARGE_ITEM_SYNONYMS: dict[str, tuple[str, ...]] = {
-    **ITEM_SYNONYMS,
-    "crumbs": ("crumbs", "food crumbs", "bread crumbs", "crumb", "cookie crumbs"),
-    "pet feces": ("pet feces", "dog poop", "pet waste", "animal droppings"),
-    "ring": ("ring", "gold ring", "metal ring", "wedding ring"),
-    "socks": ("socks", "sock", "stocking"),
-    "lego": ("lego", "lego brick", "toy brick", "building block"),
-    "dust": ("dust", "dust bunnies", "lint", "dust balls"),
-    "hair": ("hair", "hairs", "strands of hair", "pet hair"),
-    "rice": ("rice", "rice grains", "grains of rice"),
-    "coffee grounds": ("coffee grounds", "ground coffee", "coffee"),
-    "glitter": ("glitter", "sparkles", "glitter flakes"),
-    "cereal": ("cereal", "cheerios", "oat rings", "breakfast cereal"),
-    "sand": ("sand", "grit", "dirt"),
-    "earring": ("earring", "stud earring", "hoop earring", "jewelry"),
-    "thumbtack": ("thumbtack", "push pin", "drawing pin", "tack"),
-    "pill": ("pill", "tablet", "capsule", "medicine"),
-    "safety pin": ("safety pin", "pin", "clasp pin"),
-    "glass bead": ("glass bead", "bead", "glass beads"),
-    "earbud": ("earbud", "earphone", "wireless earbud", "airpod"),
-    "shoe": ("shoe", "sneaker", "slipper", "shoes"),
-    "phone": ("phone", "smartphone", "cell phone", "mobile phone"),
-    "book": ("book", "notebook", "paperback"),
-    "liquid spill": ("liquid spill", "water spill", "puddle", "spilled liquid"),
-    "pet vomit": ("pet vomit", "cat vomit", "dog vomit", "pet sick"),
-    "glass shards": ("glass shards", "broken glass", "glass pieces"),
-    "towel": ("towel", "cloth", "rag", "dish towel"),
-    "toy ball": ("toy ball", "ball", "rubber ball", "bouncy ball"),
-}
-LARGE_FLOOR_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "gray carpet": ("gray carpet", "grey carpet", "gray rug", "charcoal carpet"),
-    "wooden floor": ("wooden floor", "hardwood", "wood floor", "oak floor"),
-    "zigzag carpet": ("zigzag carpet", "blue and orange chevron carpet", "patterned carpet"),
-    "beige carpet": ("beige carpet", "tan carpet", "cream carpet", "light carpet"),
-    "dark walnut": ("dark walnut", "dark wood floor", "dark hardwood", "walnut floor"),
-    "herringbone parquet": ("herringbone parquet", "parquet", "herringbone wood floor"),
-    "hexagon tiles": ("hexagon tiles", "hexagonal tiles", "white hex tile", "honeycomb tiles"),
-    "speckled linoleum": ("speckled linoleum", "linoleum", "vinyl floor", "speckled tile"),
-    "persian rug": ("persian rug", "oriental rug", "red patterned rug", "ornate rug"),
-    "polka dot rug": ("polka dot rug", "dotted rug", "spotty rug", "colorful dot carpet"),
-    "cork floor": ("cork floor", "cork", "cork tiles"),
-    "polished concrete": ("polished concrete", "concrete floor", "gray concrete", "cement floor"),
-}
-LARGE_ITEM_ACTION = {
-    c: ("suck" if c in ITEM_ACTION and ITEM_ACTION[c] == "suck" else "avoid")
-    for c in LARGE_ITEM_SYNONYMS
-}
-LARGE_ITEM_ACTION.update(
-    {c: "suck" for c in ("dust", "hair", "rice", "coffee grounds", "glitter", "cereal", "sand")}
-)
-_WORLDS = {
-    "paper": (ITEM_SYNONYMS, FLOOR_SYNONYMS, ITEM_ACTION),
-    "large": (LARGE_ITEM_SYNONYMS, LARGE_FLOOR_SYNONYMS, LARGE_ITEM_ACTION),
-}
 
 
 def _canonical_map(*synonyms: dict[str, tuple[str, ...]]) -> dict[str, str]:
@@ -110,7 +31,7 @@ def _canonical_map(*synonyms: dict[str, tuple[str, ...]]) -> dict[str, str]:
     return out
 
 
-_CANONICAL = _canonical_map(ITEM_SYNONYMS, LARGE_ITEM_SYNONYMS)
+_CANONICAL = _canonical_map(*(w.item_names for w in WORLDS.values()))
 _NUMBER_WORDS = ("zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
 _GARBAGE = (
     "I'm sorry, I can't determine what is on the floor in this image.",
@@ -132,7 +53,8 @@ def canonical_item(name: str) -> str | None:
 def canonical_floor(description: str) -> str | None:
     """The world's floor for a description a VLM used, or None when unknown."""
     key = description.strip().lower()
-    return next((f for f, names in LARGE_FLOOR_SYNONYMS.items() if key in names), None)
+    tables = (w.floor_names.items() for w in WORLDS.values())
+    return next((f for table in tables for f, said in table if key in said), None)
 
 
 def seeded_rng(seed: int, *parts: str) -> random.Random:
@@ -247,8 +169,7 @@ class SimulatedVLM:
     ):
         if not 0.0 <= error_rate <= 0.8:
             raise ValueError(f"error_rate must be in [0, 0.8], got {error_rate}")
-        if world not in _WORLDS:
-            raise ValueError(f"unknown world {world!r}; choose from {', '.join(_WORLDS)}")
+        WORLDS[world]  # an unknown name is a ValueError naming the registered ones
         self.seed = seed
         self.error_rate = error_rate
         self.world = world
@@ -279,7 +200,8 @@ class SimulatedVLM:
         """The raw text this simulated VLM sends for `frame`."""
         truth = truth_of(frame, "the simulated teacher")
         rng = seeded_rng(self.seed, "vlm", frame.frame_id)
-        items, floors, actions = _WORLDS[self.world]
+        w = WORLDS[self.world]
+        items, floors, actions = w.item_names, w.floor_names, w.action
         item, action, count = truth.item, truth.action, max(int(truth.count), 1)
         floor = truth.floor
         u = rng.random()
@@ -312,7 +234,8 @@ class SimulatedVLM:
         one knob's draws never move another's, and some errors repeat for one item on one floor.
         """
         p, truth, image = self.profile, frame.truth, frame.image
-        items, _floors, actions = _WORLDS[self.world]
+        w = WORLDS[self.world]
+        items, actions = w.item_names, w.action
         fid, seed, group = frame.frame_id, self.seed, error_group(truth)
 
         def draw(knob: str) -> tuple[float, np.random.Generator]:

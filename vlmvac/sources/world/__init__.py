@@ -2,7 +2,8 @@
 
 A world is a folder of floors, items and homes: `paper/` (the paper's 3 rooms and 12 categories),
 `large/` (12 floors, 33 categories, rooms that recur irregularly) and `pretrain/` (the
-pretraining world, disjoint from both). Shared by every world: `textures.py` and `camera.py`
+pretraining world, disjoint from both). Each run world registers its `World` (`spec.py`) in
+`WORLDS` with one line; `--world` names one. Shared by every world: `textures.py` and `camera.py`
 (floor views, light, sensor), `sprites.py` (drawing items), `render.py` (one frame), `home.py`
 and `schedule.py` (a robot's home and its days), `mosaic.py` (contact sheets). `WorldSource` is
 the `--source world` frame source.
@@ -13,14 +14,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from vlmvac.config import DEFAULT_ROBOT, WORLDS
+from vlmvac.config import DEFAULT_ROBOT
+from vlmvac.registry import Registry
 from vlmvac.sources.base import DayFrames
 from vlmvac.sources.world.home import Home
-from vlmvac.sources.world.large.world import large_home, render_large_frame
+from vlmvac.sources.world.large.world import LARGE
 from vlmvac.sources.world.mosaic import save_mosaic
 from vlmvac.sources.world.paper.floors import ROOMS
 from vlmvac.sources.world.paper.items import ACTION, CATEGORIES
-from vlmvac.sources.world.paper.world import ROOM_ITEMS, render_frame, robot_home
+from vlmvac.sources.world.paper.world import PAPER, ROOM_ITEMS
 from vlmvac.sources.world.schedule import (
     day_counts,
     day_plan,
@@ -30,7 +32,11 @@ from vlmvac.sources.world.schedule import (
     room_for_day,
     tag_frame_rng,
 )
+from vlmvac.sources.world.spec import World
 from vlmvac.types import Frame, Label
+
+WORLDS: Registry[World] = Registry("world", paper=PAPER, large=LARGE)
+render_frame = PAPER.render  # the paper world's frames, which most tests and benches draw
 
 __all__ = [
     "ACTION",
@@ -38,6 +44,8 @@ __all__ = [
     "Home",
     "ROOMS",
     "ROOM_ITEMS",
+    "WORLDS",
+    "World",
     "WorldSource",
     "day_counts",
     "day_frame",
@@ -53,13 +61,9 @@ __all__ = [
 
 
 def home_for(robot_id: str = DEFAULT_ROBOT, seed: int = 0, world: str = "paper") -> Home:
-    """The home of `robot_id` for world seed `seed` (robot-0: the paper's, seed unchanged) in
-    `world` (paper or large)."""
-    if world == "large":
-        return large_home(robot_id, seed)
-    if world != "paper":
-        raise ValueError(f"unknown world {world!r}; choose from {', '.join(WORLDS)}")
-    return robot_home(robot_id, seed)
+    """The home of `robot_id` for world seed `seed` in `world` (one of `WORLDS`; in the paper's,
+    robot-0's is the paper's own home, seed unchanged)."""
+    return WORLDS[world].home(robot_id, seed)
 
 
 def make_day(
@@ -96,18 +100,16 @@ def day_frame(
 _DAY_FRAME_ID = re.compile(r"w(?P<seed>\d+)-d(?P<day>\d+)-(?P<index>\d+)")
 
 
-def _render(home: Home | None):
-    """The renderer of `home`'s world."""
-    if home is not None and home.world == "large":
-        return render_large_frame
-    return render_frame
+def _world(home: Home | None) -> World:
+    """`home`'s world (no home: the paper's)."""
+    return PAPER if home is None else WORLDS[home.world]
 
 
 def _day_frame(
     seed: int, day: int, index: int, category: str, image_size: int, home: Home | None
 ) -> Frame:
     room = room_for_day(day, home)
-    image, truth = _render(home)(frame_rng(seed, day, index), room, category, image_size)
+    image, truth = _world(home).render(frame_rng(seed, day, index), room, category, image_size)
     return Frame(f"w{seed}-d{day}-{index:04d}", image, day, room, truth)
 
 
@@ -121,12 +123,11 @@ def make_frames(
     home: Home | None = None,
 ) -> list[Frame]:
     """n frames of one room (day 0) in the schedule's proportions or over `categories` equally."""
-    rooms = ROOMS if home is None or home.world == "paper" else tuple(dict(home.items))
-    if room not in rooms:
-        raise ValueError(f"unknown room {room!r}; choose from {', '.join(rooms)}")
-    render, frames = _render(home), []
+    world, frames = _world(home), []
+    if room not in world.floors:
+        raise ValueError(f"unknown room {room!r}; choose from {', '.join(world.floors)}")
     for i, category in enumerate(frames_plan(seed, room, n, categories, tag, home)):
-        image, truth = render(tag_frame_rng(seed, tag, i), room, category, image_size)
+        image, truth = world.render(tag_frame_rng(seed, tag, i), room, category, image_size)
         frames.append(Frame(f"w{seed}-{tag}-{i:04d}", image, 0, room, truth))
     return frames
 
@@ -141,7 +142,7 @@ class WorldSource:
     spec: str = "world"
     has_truth: bool = True
     robot_id: str = "robot-0"  # whose home: robot-0's is the paper's
-    world: str = "paper"  # or "large" (`large/`)
+    world: str = "paper"  # a name in WORLDS
     usage = "world"
     has_homes = True  # takes no path: its frames come from each robot's own home
 

@@ -24,8 +24,8 @@ from vlmvac.sources.world.large.items import (
     LARGE_FULL_FRAME,
     LARGE_SIZE,
 )
-from vlmvac.sources.world.render import render_scene
-from vlmvac.types import Label
+from vlmvac.sources.world.large.names import LARGE_FLOOR_SYNONYMS, LARGE_ITEM_SYNONYMS
+from vlmvac.sources.world.spec import World
 
 LARGE_DAYS = 30
 MIN_GAP = 6  # days from one visit of a room to its next
@@ -110,22 +110,16 @@ def large_home(robot_id: str, seed: int) -> Home:
     return Home(robot_id, world_seed, floors, items, LARGE_COMMON, LARGE_FRAMES, "large", visits)
 
 
-def render_large_frame(
-    rng: np.random.Generator, room: str, category: str, image_size: int = 128
-) -> tuple[np.ndarray, Label]:
-    """An RGB uint8 frame of a large-world `category` on floor `room`, and its truth (with size)."""
-    if room not in LARGE_FLOORS:
-        raise ValueError(f"unknown floor {room!r}; choose from {', '.join(LARGE_FLOORS)}")
-    if category not in LARGE_DRAWERS:
-        raise ValueError(f"unknown large-world category {category!r}")
-    return render_scene(
-        rng,
-        large_floor_view,
-        room,
-        category,
-        image_size,
-        LARGE_DRAWERS,
-        LARGE_ACTION,
-        LARGE_FULL_FRAME,
-        LARGE_SIZE[category],
-    )
+LARGE = World(
+    "large",
+    LARGE_FLOORS,
+    LARGE_CATEGORIES,
+    LARGE_ACTION,
+    LARGE_ITEM_SYNONYMS,
+    LARGE_FLOOR_SYNONYMS,
+    large_home,
+    large_floor_view,
+    LARGE_DRAWERS,
+    LARGE_FULL_FRAME,
+    LARGE_SIZE,
+)

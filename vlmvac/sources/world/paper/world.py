@@ -1,5 +1,5 @@
 """The paper's world: which items are in which room, a day's frames per category, each robot's
-home and one frame.
+home, and its `World` (which draws one frame).
 
 robot-0 lives in the paper's own home (bit-identical frames); every other robot's home is drawn
 from its id: the floors in another order, and 4 of the 9 room-specific categories of the
@@ -16,8 +16,8 @@ from vlmvac.config import DEFAULT_ROBOT
 from vlmvac.sources.world.home import Home
 from vlmvac.sources.world.paper.floors import ROOMS, floor_view
 from vlmvac.sources.world.paper.items import ACTION, CATEGORIES, COMMON, DRAWERS, FULL_FRAME
-from vlmvac.sources.world.render import render_scene
-from vlmvac.types import Label
+from vlmvac.sources.world.paper.names import FLOOR_SYNONYMS, ITEM_SYNONYMS
+from vlmvac.sources.world.spec import World
 
 ROOM_ITEMS = {
     "gray carpet": ("pet feces", "ring", "chair leg", "socks"),
@@ -54,12 +54,15 @@ def robot_home(robot_id: str, seed: int = 0) -> Home:
     return Home(robot_id, world_seed, floors, items, COMMON, frames)
 
 
-def render_frame(
-    rng: np.random.Generator, room: str, category: str, image_size: int = 128
-) -> tuple[np.ndarray, Label]:
-    """An RGB uint8 (S, S, 3) frame of `category` on `room`'s floor, and its ground-truth Label."""
-    if room not in ROOMS:
-        raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
-    if category not in DRAWERS:
-        raise ValueError(f"unknown category {category!r}")
-    return render_scene(rng, floor_view, room, category, image_size, DRAWERS, ACTION, FULL_FRAME)
+PAPER = World(
+    "paper",
+    ROOMS,
+    CATEGORIES,
+    ACTION,
+    ITEM_SYNONYMS,
+    FLOOR_SYNONYMS,
+    robot_home,
+    floor_view,
+    DRAWERS,
+    FULL_FRAME,
+)
