@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import duckdb
@@ -173,17 +173,27 @@ def check_partitions(
     root = location(root)
     for name in tables or TABLES:
         for path in sorted(root.glob(partition_glob(name, run_id)), key=str):
-            try:
-                if isinstance(path, RemotePath):
-                    with path.fs.open(path.path, "rb") as f:
-                        schema = pq.read_metadata(f).schema.to_arrow_schema()
-                else:
-                    schema = pq.read_metadata(path).schema.to_arrow_schema()
-            except FileNotFoundError:
-                continue  # replaced between the glob and the read
-            except (OSError, pa.ArrowException) as e:
-                reason = str(e).splitlines()[0] if str(e) else type(e).__name__
-                raise DamagedPartitionError(path, reason) from None
-            problem = schema_problem(name, schema)
-            if problem:
+            problem = file_problem(lambda path=path: _footer_schema(path), name)
+            if problem:  # None: replaced between the glob and the read
                 raise DamagedPartitionError(path, problem)
+
+
+def _footer_schema(path: Path | RemotePath) -> pa.Schema:
+    """The Arrow schema in the Parquet footer of a local or remote file."""
+    if isinstance(path, RemotePath):
+        with path.fs.open(path.path, "rb") as f:
+            return pq.read_metadata(f).schema.to_arrow_schema()
+    return pq.read_metadata(path).schema.to_arrow_schema()
+
+
+def file_problem(read: Callable[[], pa.Schema], name: str) -> str | None:
+    """Why a partition file of table `name` is not one of its files: why `read` (its schema,
+    from the footer or the whole file) failed, or `schema_problem`; "" when it is, None when
+    the file is gone."""
+    try:
+        schema = read()
+    except FileNotFoundError:
+        return None
+    except (OSError, pa.ArrowException) as e:
+        return str(e).splitlines()[0] if str(e) else type(e).__name__
+    return schema_problem(name, schema) if name in TABLES else ""

@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 
 from vlmvac.storage import RemotePath, arrow_filesystem
 
-from .damage import DamagedPartitionError, schema_problem
+from .damage import DamagedPartitionError, file_problem
 from .layout import PART, StorageError
 from .schema import TABLES
 
@@ -140,15 +140,12 @@ def remote_damage(
 
 
 def _unreadable(fs: Any, path: str) -> str:
-    """Why the Parquet file at `path` cannot be read as its table's ("" when it reads, or is
-    gone)."""
-    try:
+    """Why the Parquet file at `path` cannot be read, whole, as its table's ("" when it reads,
+    or is gone)."""
+
+    def whole() -> pa.Schema:
         with fs.open_input_file(path) as f:
-            table = pq.ParquetFile(f).read()
-    except FileNotFoundError:
-        return ""
-    except (OSError, pa.ArrowException) as e:
-        return str(e).splitlines()[0] if str(e) else type(e).__name__
+            return pq.ParquetFile(f).read().schema
+
     parts = path.split("/")
-    name = parts[-5] if len(parts) >= 5 else ""
-    return schema_problem(name, table.schema) if name in TABLES else ""
+    return file_problem(whole, parts[-5] if len(parts) >= 5 else "") or ""

@@ -12,7 +12,7 @@ import torch
 
 from vlmvac.metrics.detection import match_boxes
 from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
-from vlmvac.student.familiarity import Familiarity, fit_familiarity
+from vlmvac.student.familiarity import Familiarity, familiarity_of, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
 from vlmvac.student.model import StudentNet, decode
 from vlmvac.student.train import (
@@ -162,9 +162,7 @@ class BuiltinStudent:
         logits, boxes, suck, sizes = self._raw(images, batch_size)
         p_avoid = self.cal_avoid(logits)
         p_suck = self.cal_suck(suck)
-        fam = np.ones(len(logits), np.float32)
-        if self.familiarity is not None and len(logits):
-            fam = self.familiarity.factor(self._last_features)
+        fam = familiarity_of(self.familiarity, self._last_features, len(logits))
         out = []
         for i in range(len(logits)):
             keep = p_avoid[i] >= self.min_score

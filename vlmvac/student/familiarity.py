@@ -48,6 +48,13 @@ class Familiarity:
         return cls(**arrays, tau=float(d["tau"]))
 
 
+def familiarity_of(bank: Familiarity | None, feats: np.ndarray, n: int) -> np.ndarray:
+    """Each of `n` frames' familiarity in (0, 1] from its features (all 1: no bank yet)."""
+    if bank is None or not n:
+        return np.ones(n, np.float32)
+    return bank.factor(feats)
+
+
 def fit_familiarity(train: np.ndarray, held_out: np.ndarray | None, seed: int = 0) -> Familiarity:
     """A bank from training-frame features; tau from held-out frames (or leave-one-out)."""
     train = np.asarray(train, np.float32)

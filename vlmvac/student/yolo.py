@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from vlmvac.student.familiarity import Familiarity, fit_familiarity
+from vlmvac.student.familiarity import Familiarity, familiarity_of, fit_familiarity
 from vlmvac.student.train import TrainStats
 from vlmvac.student.yolo_ckpt import read_familiarity, save_unfitted, write_familiarity
 from vlmvac.student.yolo_setup import INSTALL_HINT, import_ultralytics, torch_globals
@@ -171,10 +171,7 @@ class YoloStudent:
         The factor is for the gate only (`ood_gate`): detections keep YOLO's own confidences.
         """
         dets, feats = self._predict(images, batch_size)
-        fam = np.ones(len(dets), np.float32)
-        if self.familiarity is not None and len(dets):
-            fam = self.familiarity.factor(feats)
-        return dets, fam
+        return dets, familiarity_of(self.familiarity, feats, len(dets))
 
     def features(self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64) -> np.ndarray:
         """(N, D) pooled backbone features (FEATURE_LAYERS) of each frame, as the bank holds."""
