@@ -181,3 +181,24 @@ def test_folder_day_skips_a_corrupt_image_and_scores_against_the_teacher(tmp_pat
     rows = Pool(cfg.storage).read("frames", run_id=cfg.run_id).to_pylist()
     skipped = [r for r in rows if r["error"]]
     assert [r["frame_id"] for r in skipped] == ["f9.png"] and skipped[0]["image_sha"] is None
+
+
+@pytest.mark.slow
+def test_a_strategy_that_needs_uncertainty_gets_the_gating_students(tmp_path, monkeypatch):
+    """replay-rainbow's candidates carry 1 - the gating student's top confidence per frame."""
+    from vlmvac.replay import ClusterReplay
+
+    seen = []
+    select = ClusterReplay.select
+
+    def spy(self, cands, day, seed):
+        seen.append(cands.uncertainty)
+        return select(self, cands, day, seed)
+
+    monkeypatch.setattr(ClusterReplay, "select", spy)
+    cfg = _cfg(tmp_path, method="replay-rainbow")
+    rows = [steps.Day.run(cfg, d) for d in (1, 2)]
+    assert rows[1]["train_samples"] > 0
+    day2 = seen[-1]
+    assert day2 is not None and len(day2) and np.all((day2 >= 0) & (day2 <= 1))
+    assert len(np.unique(day2)) > 1  # a trained student's confidences, not the no-student 1s

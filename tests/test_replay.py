@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from vlmvac.config import RunConfig
 from vlmvac.pipeline.backends import STRATEGIES
@@ -87,3 +88,54 @@ def test_balanced_sample_never_outgrows_the_buffer_with_more_groups_than_slots()
     assert len(index) == 20 and len(set(groups[index])) == 20
     small = balanced_sample(np.repeat(np.arange(5), 10), 20, seed=0)  # 5 groups: 4 each
     assert len(small) == 20 and np.bincount(np.repeat(np.arange(5), 10)[small]).tolist() == [4] * 5
+
+
+def test_allocate_shares_by_rule_with_a_floor_and_never_past_a_group():
+    from vlmvac.replay import allocate
+
+    sizes = np.array([200, 50, 8, 2])
+    assert allocate(sizes, 60, "balanced").tolist() == [25, 25, 8, 2]  # small ones give all
+    prop = allocate(sizes, 60, "proportional", floor=5)
+    assert prop.sum() == 60 and prop[3] == 2 and prop[2] >= 5 and prop[0] >= 3 * prop[1]
+    sq = allocate(sizes, 60, "sqrt")
+    assert sq.sum() == 60 and sq[0] > sq[1] > sq[2]  # larger, but less than by size
+    assert sq[0] < prop[0]
+    assert allocate(sizes, 1000, "sqrt").tolist() == sizes.tolist()  # the buffer holds all
+    assert allocate(np.array([5, 5, 5]), 2, "balanced", floor=3).tolist() in ([1, 1, 0],)
+    with pytest.raises(ValueError, match="unknown allocation"):
+        allocate(sizes, 10, "equal")
+
+
+def test_strata_replay_keeps_rare_clusters_and_the_pools_proportions():
+    """Stratified by language cluster: a rare cluster (one room, one day) keeps its floor of
+    frames, and the common ones their share by size, unlike the paper's equal shares."""
+    rng = np.random.default_rng(0)
+    centers = rng.normal(size=(4, 8)) * 10
+    g = np.repeat(np.arange(4), [400, 200, 100, 6])
+    emb = (centers[g] + rng.normal(size=(len(g), 8))).astype(np.float32)
+    cands = Candidates([f"f{i}" for i in range(len(g))], np.ones(len(g), np.int64), emb)
+    strata = make_strategy("replay-strata", 100, 4).select(cands, 1, 0)
+    counts = np.bincount(g[strata.index], minlength=4)
+    assert counts.sum() == 100 and counts[3] == 5  # the rare cluster's floor
+    assert counts[0] > counts[1] > counts[2] > counts[3]
+    paper = np.bincount(g[make_strategy("replay", 100, 4).select(cands, 1, 0).index])
+    assert paper[:3].tolist() == [25, 25, 25] and paper[3] == 6
+
+
+def test_rainbow_replay_spreads_each_cluster_over_the_students_uncertainty():
+    cands, truth = _cands(n_per_group=40, groups=3)
+    cands.uncertainty = np.linspace(0, 1, len(cands)).astype(np.float32)[
+        np.random.default_rng(1).permutation(len(cands))
+    ]
+    s = make_strategy("replay-rainbow", 30, 3)
+    assert s.needs_uncertainty and not make_strategy("replay").needs_uncertainty
+    sel = s.select(cands, 3, 0)
+    assert np.bincount(truth[sel.index]).tolist() == [10, 10, 10]
+    for k in range(3):  # per cluster: easy, middling and hard frames alike, not a random ten
+        u = np.sort(cands.uncertainty[sel.index[truth[sel.index] == k]])
+        mine = np.sort(cands.uncertainty[truth == k])
+        assert u[0] <= mine[3] and u[-1] >= mine[-4]
+        assert np.all(np.diff(u) > 0.5 * (mine[-1] - mine[0]) / 40)
+    cands.uncertainty = None
+    with pytest.raises(ValueError, match="uncertainty"):
+        s.select(cands, 3, 0)

@@ -64,7 +64,9 @@ class RunConfig:
         "replay strategy: replay (language k-means replay, the paper), naive (today only, warm), "
         "cumulative (everything, from the base), random (uniform draw, same buffer size), "
         "balanced (equal per teacher-named item and floor), vision-replay (k-means on image "
-        "features)",
+        "features); candidates to beat random (docs/results.md): replay-sqrt (cluster shares by "
+        "the square root of their size), replay-strata (shares by size, at least 5 each), "
+        "replay-rainbow (each cluster spread over the student's uncertainty)",
     )
     seed: int = _opt(0, "world and model seed", ge=0)
     days: int = _opt(9, "virtual days to run", ge=1, results=False)

@@ -128,7 +128,21 @@ STRATEGIES: Registry[Callable[[RunConfig], Strategy]] = Registry(
     **{
         "vision-replay": lambda cfg: ClusterReplay(
             cfg.buffer_size, cfg.n_clusters, name="vision-replay", features="image"
-        )
+        ),
+        # candidates for a replay that beats random (docs/results.md, the study's design)
+        "replay-sqrt": lambda cfg: ClusterReplay(
+            cfg.buffer_size, cfg.n_clusters, name="replay-sqrt", allocation="sqrt"
+        ),
+        "replay-strata": lambda cfg: ClusterReplay(
+            cfg.buffer_size,
+            cfg.n_clusters,
+            name="replay-strata",
+            allocation="proportional",
+            floor=5,
+        ),
+        "replay-rainbow": lambda cfg: ClusterReplay(
+            cfg.buffer_size, cfg.n_clusters, name="replay-rainbow", spread=True
+        ),
     },
 )
 # What vision-replay clusters, from the config and the student that gated the day.

@@ -314,11 +314,13 @@ class Day:
         exps = pool.read("experiences", run_id=cfg.run_id).to_pylist()
         found = [r for r in exps if r["day"] <= self.day and r["status"] == "ok" and not r["audit"]]
         found = self._trusted(found)
+        spread = getattr(strategy, "needs_uncertainty", False)
         cands = Candidates(
             [r["frame_id"] for r in found],
             np.asarray([r["day"] for r in found], np.int64),
             self._features(strategy.features, found, student),
             [f"{r['item']} | {r['floor']}" for r in found],
+            self._uncertainty(found, student) if spread else None,
         )
         sel = strategy.select(cands, self.day, cfg.seed)
         chosen = [found[i] for i in sel.index]
@@ -355,6 +357,14 @@ class Day:
             len(found),
         )
         return [r for r, k in zip(found, keep) if k]
+
+    def _uncertainty(self, found: list[dict], student: Student | None) -> np.ndarray:
+        """1 - the gating student's top confidence on each row's frame (1: no student yet)."""
+        if student is None or not found:
+            return np.ones(len(found), np.float32)
+        images = self.backends.pool.images
+        dets = student.predict([images.get(r["image_sha"]) for r in found])
+        return 1.0 - np.asarray([d.max_score for d in dets], np.float32)
 
     def _features(self, kind: str | None, found: list[dict], student: Student | None) -> np.ndarray:
         """What a clustering strategy clusters: answer embeddings or image features of each row."""

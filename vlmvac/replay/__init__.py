@@ -1,6 +1,10 @@
 """Which experiences train tonight's student: language replay, the paper's baselines, and more.
 
 replay         k-means over the teacher's answer embeddings, a balanced draw per cluster (the paper)
+replay-sqrt    the same clusters, each given a share of the buffer by the square root of its size
+replay-strata  the same clusters as strata of a random draw: shares by size, at least a few each
+replay-rainbow the paper's clusters and shares, each cluster's frames spread over the gating
+               student's uncertainty (Rainbow Memory), not drawn at random
 vision-replay  the same over image features (the paper's vision baseline)
 random         a uniform draw from everything queried so far, same buffer size
 balanced       an equal draw per teacher-named (item, floor)
@@ -24,6 +28,9 @@ class Candidates:
     day: np.ndarray  # (N,) int
     features: np.ndarray  # (N, D) float32 of the strategy's `features` kind; (N, 0) when none
     groups: list[str] = field(default_factory=list)  # teacher-named "item | floor" per entry
+    # (N,) 1 - the day's gating student's top confidence on each frame, for a strategy whose
+    # `needs_uncertainty` is set; None otherwise
+    uncertainty: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frame_id)
@@ -88,21 +95,107 @@ def balanced_sample(groups: np.ndarray, buffer_size: int, seed: int) -> np.ndarr
     return np.sort(np.concatenate(picked)) if picked else np.zeros((0,), np.int64)
 
 
+ALLOCATIONS = ("balanced", "sqrt", "proportional")
+
+
+def allocate(
+    sizes: np.ndarray, buffer_size: int, rule: str = "balanced", floor: int = 1
+) -> np.ndarray:
+    """How many of each group's `sizes` members the buffer takes: shares by `rule` (equal, by
+    the square root of the size, or by the size), at least `floor` of each (capped by its size),
+    never more than a group has, summing to min(buffer_size, sizes.sum()) (largest remainders;
+    a group's unused share goes to the others)."""
+    sizes = np.asarray(sizes, np.int64)
+    total = int(min(buffer_size, sizes.sum()))
+    if rule not in ALLOCATIONS:
+        raise ValueError(f"unknown allocation {rule!r}; choose from {', '.join(ALLOCATIONS)}")
+    weight = {"balanced": np.ones(len(sizes)), "sqrt": np.sqrt(sizes), "proportional": sizes}
+    w = np.where(sizes > 0, weight[rule], 0.0).astype(np.float64)
+    take = np.minimum(sizes, floor)
+    if take.sum() > total:  # the floor does not fit: one of each group, if that does
+        take = np.minimum(sizes, 1)
+    if take.sum() > total:  # more groups than the buffer holds: one each of the largest
+        take = np.zeros(len(sizes), np.int64)
+        take[np.argsort(-sizes, kind="stable")[:total]] = 1
+        return take
+    while take.sum() < total:
+        open_ = (sizes - take > 0) & (w > 0)
+        left = total - int(take.sum())
+        share = left * np.where(open_, w, 0.0) / w[open_].sum()
+        add = np.minimum(np.floor(share).astype(np.int64), sizes - take)
+        if add.sum() == 0:  # the remainders: one more each to the largest shares still open
+            add[np.argsort(-share, kind="stable")[: min(left, int(open_.sum()))]] = 1
+        take = take + add
+    return take
+
+
+def spread_pick(order_key: np.ndarray, n: int) -> np.ndarray:
+    """`n` positions of `order_key` spread evenly over its sorted order (Rainbow Memory: easy,
+    middling and hard examples alike), as indices into it."""
+    ranked = np.argsort(order_key, kind="stable")
+    if n >= len(ranked):
+        return np.sort(ranked)
+    at = np.floor((np.arange(n) + 0.5) * len(ranked) / n).astype(np.int64)
+    return np.sort(ranked[at])
+
+
+def cluster_sample(
+    labels: np.ndarray,
+    buffer_size: int,
+    seed: int,
+    rule: str = "balanced",
+    floor: int = 1,
+    uncertainty: np.ndarray | None = None,
+) -> np.ndarray:
+    """Indices drawn per cluster in `labels` by `allocate`'s shares: at random within a cluster,
+    or spread over `uncertainty` where it is given."""
+    rng = np.random.default_rng(seed)
+    ids = np.unique(labels)
+    members = [np.flatnonzero(labels == g) for g in ids]
+    counts = allocate(np.array([len(m) for m in members]), buffer_size, rule, floor)
+    picked = []
+    for m, k in zip(members, counts):
+        if k == 0:
+            continue
+        if uncertainty is None:
+            picked.append(rng.choice(m, size=int(k), replace=False))
+        else:
+            picked.append(m[spread_pick(uncertainty[m], int(k))])
+    return np.sort(np.concatenate(picked)) if picked else np.zeros((0,), np.int64)
+
+
 @dataclass
 class ClusterReplay:
-    """The paper's replay: k-means over features, a balanced draw per cluster."""
+    """The paper's replay: k-means over features, a balanced draw per cluster; or, by its
+    settings, shares by size (`allocation`) and frames spread over uncertainty (`spread`)."""
 
     buffer_size: int = 300
     n_clusters: int = 20
     name: str = "replay"
     features: str | None = "language"
     warm_start: bool = True
+    allocation: str = "balanced"  # ALLOCATIONS
+    floor: int = 1  # at least this many of each cluster (its size, if smaller)
+    spread: bool = False  # within a cluster: over the gating student's uncertainty, not random
+
+    @property
+    def needs_uncertainty(self) -> bool:
+        """Whether `select` reads `Candidates.uncertainty`."""
+        return self.spread
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         if len(cands) == 0:
             return Selection(np.zeros((0,), np.int64), np.zeros((0,), np.int64))
         labels = kmeans_labels(cands.features, self.n_clusters, seed + day)
-        index = balanced_sample(labels, self.buffer_size, seed * 1000 + day)
+        if self.allocation == "balanced" and self.floor == 1 and not self.spread:
+            index = balanced_sample(labels, self.buffer_size, seed * 1000 + day)  # the paper's
+        else:
+            unsure = cands.uncertainty if self.spread else None
+            if self.spread and unsure is None:
+                raise ValueError(f"{self.name} needs the candidates' uncertainty")
+            index = cluster_sample(
+                labels, self.buffer_size, seed * 1000 + day, self.allocation, self.floor, unsure
+            )
         return Selection(index, labels[index])
 
 
