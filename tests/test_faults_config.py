@@ -56,3 +56,10 @@ def test_http_urls_are_taken(url: str) -> None:
 def test_an_empty_storage_variable_means_the_default(monkeypatch) -> None:
     monkeypatch.setenv("VLMVAC_STORAGE", "")
     assert str(default_storage()) == "storage"
+
+
+@pytest.mark.parametrize("box_format", ["qwen2.5", "Gemini", "pixel", ""])
+def test_an_unknown_grounder_box_format_is_refused_naming_the_formats(box_format, tmp_path) -> None:
+    with pytest.raises(ConfigError, match="qwen2.5-vl, gemini, florence-2, gpt-4o") as e:
+        RunConfig(storage=tmp_path, grounder_box_format=box_format)
+    assert e.value.field == "grounder_box_format"

@@ -3,6 +3,7 @@ reply cache."""
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
@@ -334,7 +335,13 @@ def test_a_reply_that_echoes_the_key_is_stored_and_cached_masked(
         Reply("I see no {api_key} here"),  # no box: the answer is quoted in the error
     ]
     with OpenAIStub(answers, default=Reply(GOOD), ground=ground) as stub:
-        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        cfg = teacher_cfg(
+            tmp_path,
+            stub.base_url,
+            grounder="vlm",
+            grounder_box_format="pixels",
+            teacher_concurrency=1,
+        )
         Day.run(cfg, 1)
         assert stub.requests[0].headers["authorization"] == f"Bearer {ECHOED}"
         assert len(stub.ground_requests) >= 2
@@ -371,3 +378,72 @@ def test_words_that_hold_sk_are_not_masked() -> None:
     assert redact("desk-drawer, avoid, 1, wooden floor") == "desk-drawer, avoid, 1, wooden floor"
     assert redact("key sk-proj-abcdef123 seen") == "key [REDACTED] seen"
     assert redact("the key is abc123", "abc123") == "the key is [REDACTED]"
+
+
+# ---------------------------------------------------------------- a box format nobody declared
+
+# Pixels of a 96 x 96 frame, or 0-1000: both readings lie on the frame, as different boxes.
+AMBIGUOUS = '{"boxes": [[10, 20, 50, 60]]}'
+
+
+def _ambiguity_warnings(caplog) -> list[str]:
+    return [
+        r.getMessage()
+        for r in caplog.records
+        if r.name == "vlmvac.teacher.vlm_ground" and r.levelno == logging.WARNING
+    ]
+
+
+def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path, caplog) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import OpenAIVLM, ReplyCache, VLMGrounder
+
+    rng = np.random.default_rng(0)
+    frames = [Frame(f"f{i}", rng.integers(0, 255, (96, 96, 3), np.uint8), 1) for i in range(3)]
+    cache = ReplyCache(tmp_path / "cache")
+    caplog.set_level(logging.WARNING, "vlmvac.teacher.vlm_ground")
+    with OpenAIStub(default=Reply(GOOD), ground_default=Reply(AMBIGUOUS)) as stub:
+        vlm = OpenAIVLM("qwen2-vl-7b", base_url=stub.base_url, timeout_s=5.0)
+
+        def day(run: str, box_format: str = "auto") -> list:
+            g = VLMGrounder(vlm, cache, box_format=box_format, run=run)
+            return query_frames(frames, vlm, g, concurrency=2)
+
+        first, again = day("run-a"), day("run-a")  # two days of one run
+        assert len(stub.ground_requests) == 3  # the second day's answers came from the cache
+        for r in first + again:
+            assert (r.status, r.error_kind) == ("no_box", "AmbiguousBoxFormat"), r.error
+            assert len(r.label.boxes) == 0 and r.label.item == "nails"  # the answer is kept
+            assert "ambiguous" in r.error and "pixels and 0-1000" in r.error
+            assert "--grounder-box-format" in r.error and AMBIGUOUS in r.error
+        [told] = _ambiguity_warnings(caplog)
+        assert "--grounder-box-format" in told and "qwen2-vl-7b" in told
+        assert len(told.splitlines()) == 1 and "qwen2.5-vl" in told and "gemini" in told
+        day("run-b")
+        assert len(_ambiguity_warnings(caplog)) == 2  # another run is told too
+        declared = day("run-c", "pixels")  # the same cached answers, read as declared
+        assert len(stub.ground_requests) == 3
+    assert {r.status for r in declared} == {"ok"} and len(_ambiguity_warnings(caplog)) == 2
+    assert declared[0].label.boxes.tolist() == [[10, 20, 50, 60]]
+
+
+def test_a_day_of_ambiguous_box_answers_finishes_with_them_ungrounded(
+    tmp_path: Path, caplog
+) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+
+    caplog.set_level(logging.WARNING, "vlmvac.teacher.vlm_ground")
+    with OpenAIStub(default=Reply(GOOD), ground_default=Reply(AMBIGUOUS)) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", run_id="ambiguous")
+        assert cfg.grounder_box_format == "auto"
+        row = Day.run(cfg, 1)
+    assert day_done(cfg, 1) and row["failed"] == 0
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert exp and {e["status"] for e in exp} == {"no_box"}
+    assert all(e["boxes"] == [] and "--grounder-box-format" in e["error"] for e in exp)
+    assert row["ungrounded"] == len(exp) and row["train_samples"] == 0
+    assert len(_ambiguity_warnings(caplog)) == 1

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from openai_stub import OpenAIStub, Reply, is_ground_request, request_image, request_text
 
-from vlmvac.config import RunConfig
+from vlmvac.config import GROUNDER_BOX_FORMATS, RunConfig
 from vlmvac.pipeline.backends import GROUNDERS, build_backends, check, default_grounder, truth_only
 from vlmvac.pool import Pool
 from vlmvac.teacher import (
+    BOX_FORMATS,
+    AmbiguousBoxFormat,
     CachedTeacher,
     NoBox,
     OpenAIVLM,
@@ -21,7 +23,7 @@ from vlmvac.teacher import (
     parse_boxes,
     query_frames,
 )
-from vlmvac.teacher.vlm_ground import GROUND_PROMPT_VERSION
+from vlmvac.teacher.vlm_ground import GROUND_PROMPT_VERSION, smart_resize
 from vlmvac.types import Frame
 
 KEY = "sk-test-Zq8v3NnW1rTy5uIo9pAs"
@@ -33,9 +35,9 @@ def frame(i: int = 0, w: int = W, h: int = H) -> Frame:
     return Frame(f"f{i}", img, 1)
 
 
-def grounder(stub: OpenAIStub, **kw) -> VLMGrounder:
+def grounder(stub: OpenAIStub, box_format: str = "pixels", **kw) -> VLMGrounder:
     vlm = OpenAIVLM("qwen2.5-vl", base_url=stub.base_url, api_key=KEY, timeout_s=5.0, **kw)
-    return VLMGrounder(vlm)
+    return VLMGrounder(vlm, box_format=box_format)
 
 
 # ------------------------------------------------------------------ parsing, every convention
@@ -48,21 +50,126 @@ PIXEL = [[10.0, 20.0, 50.0, 60.0]]
     [
         '{"boxes": [[10, 20, 50, 60]]}',  # what the prompt asks for
         'Sure!\n```json\n{"boxes": [[10, 20, 50, 60]]}\n```\nHope it helps.',
-        '[{"bbox_2d": [10, 20, 50, 60], "label": "nail"}]',  # Qwen2.5-VL, pixels
-        '```json\n[{"box_2d": [200, 50, 600, 250], "label": "nail"}]\n```',  # Gemini, yx 0-1000
-        '{"boxes": [[0.05, 0.2, 0.25, 0.6]]}',  # normalised 0-1
-        '{"boxes": [[50, 200, 250, 600]]}',  # 0-1000 (past the image: cannot be pixels)
+        '[{"bbox_2d": [10, 20, 50, 60], "label": "nail"}]',
         '{"objects": [{"x1": 10, "y1": 20, "x2": 50, "y2": 60}]}',
         '[{"xmin": 10, "ymin": 20, "xmax": 50, "ymax": 60}]',
-        '[{"x": 10, "y": 20, "width": 40, "height": 40}]',  # top-left and size
-        "nail<loc_50><loc_200><loc_250><loc_600>",  # Florence-2 bins of 1/1000
-        "<|object_ref_start|>nail<|object_ref_end|><|box_start|>(10,20),(50,60)<|box_end|>",
+        '[{"x": 10, "y": 20, "width": 40, "height": 40}]',  # top-left and size, by name
         "{'boxes': [[10, 20, 50, 60]]} and [[10, 20, 50, 60]]",  # not JSON, then JSON
         '<think>maybe [0, 0, 5, 5]?</think>\n{"boxes": [[10, 20, 50, 60]]}',  # reasoning first
+        "the nail (10,20),(50,60)",
     ],
 )
-def test_each_box_convention_reads_as_the_same_pixel_box(answer: str) -> None:
-    assert parse_boxes(answer, W, H).tolist() == PIXEL
+def test_boxes_are_found_in_any_wrapping_and_read_as_declared(answer: str) -> None:
+    assert parse_boxes(answer, W, H, box_format="pixels").tolist() == PIXEL
+
+
+# Each family's documented answer for one box, on a 640 x 480 frame: pixels [160, 120, 320, 360].
+FW, FH = 640, 480
+TRUE = [160.0, 120.0, 320.0, 360.0]
+FAMILIES = [
+    # Qwen2-VL: box tokens on 0-1000 (vLLM drops the special tokens unless asked to keep them)
+    (
+        "qwen2-vl",
+        "<|object_ref_start|>nail<|object_ref_end|><|box_start|>(250,250),(500,750)<|box_end|>",
+    ),
+    ("qwen2-vl", "nail(250,250),(500,750)"),
+    # Qwen2.5-VL: JSON bbox_2d in pixels of its input, resized to 644 x 476 (smart_resize)
+    ("qwen2.5-vl", '```json\n[\n\t{"bbox_2d": [161, 119, 322, 357], "label": "nail"}\n]\n```'),
+    ("resized", '[{"bbox_2d": [161, 119, 322, 357], "label": "nail"}]'),
+    # Gemini: box_2d as [ymin, xmin, ymax, xmax] on 0-1000
+    ("gemini", '```json\n[\n  {"box_2d": [250, 250, 750, 500], "label": "nail"}\n]\n```'),
+    ("auto", '[{"box_2d": [250, 250, 750, 500], "label": "nail"}]'),  # only Gemini's key
+    # GPT-4o: pixels of the image sent, as the prompt asks
+    ("gpt-4o", '{"boxes": [[160, 120, 320, 360]]}'),
+    ("pixels", '```json\n{"boxes": [[160, 120, 320, 360]]}\n```'),
+    ("0-1000", '{"boxes": [[250, 250, 500, 750]]}'),
+    ("0-1", '{"boxes": [[0.25, 0.25, 0.5, 0.75]]}'),
+    ("auto", '{"boxes": [[0.25, 0.25, 0.5, 0.75]]}'),  # pixels under 1.25 are no box
+]
+
+
+@pytest.mark.parametrize(("box_format", "answer"), FAMILIES, ids=[f for f, _ in FAMILIES])
+def test_each_familys_documented_answer_lands_on_the_frames_pixels(box_format, answer) -> None:
+    assert parse_boxes(answer, FW, FH, box_format=box_format).tolist() == [TRUE]
+
+
+@pytest.mark.parametrize("box_format", ["florence-2", "auto"])
+def test_florence_2_location_bins_are_read_at_their_centre(box_format: str) -> None:
+    # Florence-2's <OD> answer: x1 y1 x2 y2 as bins of 1/1000 of the side (floor of x / 0.64)
+    answer = "</s><s>nail<loc_250><loc_250><loc_500><loc_750></s>"
+    boxes = parse_boxes(answer, FW, FH, box_format=box_format)
+    assert boxes[0].tolist() == pytest.approx([160.32, 120.24, 320.32, 360.24], abs=1e-3)
+    assert np.abs(boxes[0] - TRUE).max() < 0.65  # within one bin (0.64 px) of the truth
+
+
+def test_qwen2_5_vl_boxes_are_rescaled_from_its_resized_input() -> None:
+    """Past max_pixels its input is far smaller than the frame: 5000 x 5000 -> 3556 x 3556."""
+    assert smart_resize(5000, 5000) == (3556, 3556)
+    answer = '[{"bbox_2d": [889, 1778, 1778, 3556], "label": "nail"}]'
+    boxes = parse_boxes(answer, 5000, 5000, box_format="qwen2.5-vl")
+    assert boxes.tolist() == [[1250, 2500, 2500, 5000]]
+    assert parse_boxes(answer, 5000, 5000, box_format="pixels").tolist() == [
+        [889, 1778, 1778, 3556]
+    ]
+
+
+@pytest.mark.parametrize(
+    ("h", "w"),
+    [(480, 640), (100, 200), (28, 28), (3000, 4000), (5000, 5000), (30, 6000), (4480, 28)],
+)
+def test_smart_resize_is_the_qwen_processors(h: int, w: int) -> None:
+    ref = pytest.importorskip("transformers.models.qwen2_vl.image_processing_qwen2_vl")
+    assert smart_resize(h, w) == tuple(ref.smart_resize(h, w, 28, 3136, 12845056))
+
+
+@pytest.mark.parametrize(
+    ("answer", "w", "h", "declared", "box"),
+    [
+        # Qwen2-VL's 0-1000 tokens on a 640 x 480 frame (read as pixels before)
+        ("nail(250,250),(500,500)", 640, 480, "qwen2-vl", [160, 120, 320, 240]),
+        # 0-1000 under a plain key on a frame of 800 px or more (read as pixels before)
+        ('{"boxes": [[250, 250, 500, 750]]}', 1024, 768, "0-1000", [256, 192, 512, 576]),
+        # Qwen2.5-VL's bbox_2d: its resized input or 0-1000 (Qwen3-VL's) are both on the frame
+        ('[{"bbox_2d": [161, 119, 322, 357]}]', 640, 480, "qwen2.5-vl", TRUE),
+        # COCO's [x, y, w, h] under bbox (read as corners before)
+        ('[{"bbox": [160, 120, 320, 360]}]', 640, 480, "gpt-4o", TRUE),
+        # what GPT-4o answers, which 0-1000 reads too
+        ('{"boxes": [[160, 120, 320, 360]]}', 640, 480, "gpt-4o", TRUE),
+    ],
+)
+def test_auto_gives_no_box_for_an_answer_that_could_be_either(answer, w, h, declared, box):
+    with pytest.raises(AmbiguousBoxFormat, match="--grounder-box-format") as e:
+        parse_boxes(answer, w, h)
+    assert isinstance(e.value, NoBox) and len(e.value.readings) >= 2
+    assert parse_boxes(answer, w, h, box_format=declared).tolist() == [box]
+
+
+@pytest.mark.parametrize(
+    ("answer", "w", "h", "box"),
+    [
+        ('{"boxes": [[50, 200, 250, 600]]}', W, H, PIXEL[0]),  # past the frame: not pixels
+        ('{"boxes": [[1300, 500, 1500, 700]]}', 1920, 1080, [1300, 500, 1500, 700]),  # past 1000
+        ('{"boxes": [[100, 100, 500, 500]]}', 1000, 1000, [100, 100, 500, 500]),  # the same
+    ],
+)
+def test_auto_reads_what_the_numbers_settle(answer: str, w: int, h: int, box: list) -> None:
+    assert parse_boxes(answer, w, h).tolist() == [box]
+
+
+def test_every_box_format_is_a_config_choice_and_says_what_it_reads() -> None:
+    with pytest.raises(ValueError, match="unknown box format 'qwen'"):
+        VLMGrounder(object(), box_format="qwen")
+    assert tuple(BOX_FORMATS) == GROUNDER_BOX_FORMATS
+    assert all(fmt.says for fmt in BOX_FORMATS.values())
+    assert BOX_FORMATS["gemini"].yx and not any(
+        f.yx for n, f in BOX_FORMATS.items() if n != "gemini"
+    )
+    assert {n: f.space for n, f in BOX_FORMATS.items() if "-" in n and n[0].isalpha()} == {
+        "qwen2-vl": "0-1000",
+        "qwen2.5-vl": "resized",
+        "florence-2": "bins",
+        "gpt-4o": "pixels",
+    }
 
 
 @pytest.mark.parametrize(
@@ -85,7 +192,7 @@ def test_each_box_convention_reads_as_the_same_pixel_box(answer: str) -> None:
     ],
 )
 def test_answers_without_a_usable_box_give_none(answer: str) -> None:
-    boxes = parse_boxes(answer, W, H)
+    boxes = parse_boxes(answer, W, H, box_format="pixels")
     assert boxes.shape == (0, 4) and boxes.dtype == np.float32
 
 
@@ -94,7 +201,7 @@ def test_boxes_are_clipped_deduplicated_and_capped_in_the_models_order() -> None
         '{"boxes": [[-5, -3, 210, 60], [NaN, 0, 1, 1], [120, 10, 150, 40], '
         "[120, 10, 150, 40], [30, 30, 60, 90], [1, 1, 20, 20]]}"
     )
-    boxes = parse_boxes(answer, W, H, limit=3)
+    boxes = parse_boxes(answer, W, H, limit=3, box_format="pixels")
     assert boxes.tolist() == [[0, 0, 200, 60], [120, 10, 150, 40], [30, 30, 60, 90]]
     assert np.isfinite(boxes).all() and (boxes[:, 2:] <= [W, H]).all()
 
@@ -143,7 +250,7 @@ def test_grounding_replies_are_cached_per_item_and_count(tmp_path) -> None:
     cache = ReplyCache(tmp_path / "cache")
     with OpenAIStub(ground_default=Reply('{"boxes": [[10, 20, 50, 60]]}')) as stub:
         vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
-        g = VLMGrounder(vlm, cache)
+        g = VLMGrounder(vlm, cache, box_format="pixels")
         f = frame()
         for _ in range(2):
             assert g.ground(f, "nail", 1)[0].tolist() == PIXEL
@@ -175,7 +282,7 @@ def test_query_frames_records_no_box_and_never_invents_one() -> None:
     teacher = ["nail, avoid, 1, wooden floor"] * 4 + ["crumbs, suck, 1, gray carpet"]
     with OpenAIStub(script=[Reply(t) for t in teacher], ground=answer) as stub:
         vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
-        res = query_frames(frames, vlm, VLMGrounder(vlm), concurrency=1)
+        res = query_frames(frames, vlm, VLMGrounder(vlm, box_format="pixels"), concurrency=1)
         assert len(stub.ground_requests) == 4  # a suck answer is never grounded
     assert [r.status for r in res] == ["ok", "no_box", "no_box", "no_box", "ok"]
     assert res[0].label.boxes.tolist() == PIXEL
@@ -193,7 +300,9 @@ def test_grounding_goes_out_concurrently_from_the_worker_threads() -> None:
         latency_s=0.3,
     ) as stub:
         vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
-        res = query_frames([frame(i) for i in range(4)], vlm, VLMGrounder(vlm), concurrency=4)
+        res = query_frames(
+            [frame(i) for i in range(4)], vlm, VLMGrounder(vlm, box_format="gpt-4o"), concurrency=4
+        )
         assert stub.max_in_flight >= 3  # grounding requests overlap, not one by one
     assert {r.status for r in res} == {"ok"}
 
@@ -208,7 +317,7 @@ def test_throttle_holds_each_grounding_request_under_the_cache(tmp_path) -> None
 
     with OpenAIStub(ground_default=Reply('{"boxes": [[10, 20, 50, 60]]}')) as stub:
         vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
-        g = VLMGrounder(vlm, ReplyCache(tmp_path / "c"), slot)
+        g = VLMGrounder(vlm, ReplyCache(tmp_path / "c"), slot, box_format="pixels")
         g.ground(frame(), "nail", 1)
         g.ground(frame(), "nail", 1)  # a cache hit takes no slot
     assert len(held) == 1
@@ -246,15 +355,30 @@ def test_the_vlm_grounder_is_built_like_the_teacher(tmp_path) -> None:
         teacher_base_url="http://127.0.0.1:9/v1",
         teacher_timeout_s=7.0,
         embedder="tfidf",
+        grounder_box_format="qwen2.5-vl",
     )
     b = build_backends(cfg, api_key="sk-from-a-secret-123456", throttle=throttle)
     g = b.grounder
     assert isinstance(g, VLMGrounder) and g.throttle is throttle
+    assert g.box_format == "qwen2.5-vl" and cfg.run_id in g.run
     assert (g.vlm.model, g.vlm.base_url, g.vlm.timeout_s) == ("llava:13b", cfg.teacher_base_url, 7)
     assert g.vlm._secret == "sk-from-a-secret-123456"
     assert isinstance(b.teacher, CachedTeacher) and g.cache.root == b.teacher.cache.root
     assert "sk-from" not in repr(g)
     assert isinstance(GROUNDERS["vlm"](cfg), VLMGrounder)
+    assert RunConfig(storage=tmp_path).grounder_box_format == "auto"
+
+
+@pytest.mark.parametrize("box_format", GROUNDER_BOX_FORMATS)
+def test_the_box_format_is_an_option_stored_with_the_run(tmp_path, box_format: str) -> None:
+    from flows.cli import build_parser
+    from flows.options import checked_config
+
+    argv = ["backfill", "--storage", str(tmp_path / "s"), "--grounder-box-format", box_format]
+    args = build_parser().parse_args(argv)
+    checked_config(args)
+    assert args.config.grounder_box_format == box_format
+    assert RunConfig.from_dict(args.config.to_dict()).grounder_box_format == box_format
 
 
 # ------------------------------------------------------------------ a day of real frames
@@ -291,6 +415,7 @@ def test_a_day_of_photos_with_only_a_vlm_endpoint(tmp_path) -> None:
             teacher="openai",
             teacher_base_url=stub.base_url,
             base="scratch",
+            grounder_box_format="gpt-4o",
         )
         assert check(cfg).grounder == "vlm"
         row = steps.Day.run(cfg, 1)
@@ -367,6 +492,7 @@ def test_cli_backfill_of_photos_needs_only_the_endpoint(tmp_path, fresh_prefect_
         args = ["backfill", "--days", "1", "--source", f"folder:{photos}", "--teacher", "openai"]
         args += ["--teacher-base-url", stub.base_url, "--frames-per-day", "4", "--epochs", "1"]
         args += ["--embedder", "tfidf", "--base", "scratch", "--workers", "1"]
+        args += ["--grounder-box-format", "gpt-4o"]  # the stub answers in pixels
         run = subprocess.run(
             cli + args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900
         )

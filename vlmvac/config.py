@@ -24,6 +24,9 @@ OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
 WORLDS = ("paper", "large")
 DEVICES = ("cpu", "cuda")
+# How the VLM grounder reads a box's numbers (vlmvac.teacher.vlm_ground.BOX_FORMATS says each).
+GROUNDER_BOX_FORMATS = ("auto", "pixels", "0-1000", "0-1", "resized")
+GROUNDER_BOX_FORMATS += ("qwen2-vl", "qwen2.5-vl", "gemini", "florence-2", "gpt-4o")
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # safe as one directory name
 
@@ -197,6 +200,15 @@ class RunConfig:
     )
     grounder_model: str | None = _opt(
         None, "local folder (or HF cache id) of the OWL-ViT/OWLv2 weights"
+    )
+    grounder_box_format: str = _opt(
+        "auto",
+        "how the VLM grounder reads the numbers of a box (docs/real-teachers.md): pixels (of the "
+        "frame sent), 0-1000, 0-1, resized (pixels of the model's resized input), a model "
+        "family's own (qwen2-vl, qwen2.5-vl, gemini, florence-2, gpt-4o), or auto: only what the "
+        "answer settles itself; an answer that reads as different boxes in pixels and 0-1000 "
+        "gets no box (no_box) and the run one warning",
+        choices=GROUNDER_BOX_FORMATS,
     )
     grounding_threshold: float = _opt(
         0.1,

@@ -78,9 +78,12 @@ def _openai_teacher(cfg: RunConfig, api_key: str | None = None) -> Teacher:
 def _vlm_grounder(
     cfg: RunConfig, api_key: str | None = None, throttle: Throttle | None = None
 ) -> Grounder:
-    """The teacher's own model asked for boxes: same endpoint, key, timeout, throttle, cache."""
+    """The teacher's own model asked for boxes: same endpoint, key, timeout, throttle, cache;
+    its answers read in `grounder_box_format`."""
     vlm = _openai_vlm(cfg, api_key)
-    return VLMGrounder(vlm, ReplyCache(cfg.storage / "teacher_cache"), throttle)
+    cache = ReplyCache(cfg.storage / "teacher_cache")
+    run = f"{cfg.storage}|{cfg.run_id}"  # the ambiguity warning, once per run
+    return VLMGrounder(vlm, cache, throttle, box_format=cfg.grounder_box_format, run=run)
 
 
 def _owl_grounder(cfg: RunConfig, **_: Any) -> Grounder:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from vlmvac.teacher.base import (
+    AmbiguousBoxFormat,
     Grounder,
     GrounderError,
     NoBox,
@@ -31,12 +32,14 @@ from vlmvac.teacher.query import TeacherResult, query_frames, summarize
 from vlmvac.teacher.simulated import SimulatedVLM, canonical_item
 from vlmvac.teacher.simulated_ground import SimulatedGrounder
 from vlmvac.teacher.throttle import Throttle, ThrottledTeacher, throttled
-from vlmvac.teacher.vlm_ground import VLMGrounder, parse_boxes
+from vlmvac.teacher.vlm_ground import BOX_FORMATS, VLMGrounder, parse_boxes
 
 __all__ = [
+    "BOX_FORMATS",
     "PROMPT_TEMPLATE",
     "PROMPT_VERSION",
     "DEFAULT_MODEL",
+    "AmbiguousBoxFormat",
     "AnswerParseError",
     "CachedTeacher",
     "Grounder",

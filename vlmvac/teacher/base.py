@@ -178,6 +178,15 @@ class NoBox(GrounderError):
     """The grounder ran but found no usable box for the item; the message says what it saw."""
 
 
+class AmbiguousBoxFormat(NoBox):
+    """The grounder's answer reads as different boxes in the box formats it could be in (its
+    `readings`), and no format was declared: it gives no box rather than a guessed one."""
+
+    def __init__(self, message: str, readings: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.readings = readings
+
+
 @runtime_checkable
 class Teacher(Protocol):
     """A VLM asked about one frame at a time; raises `TeacherError` on transport failure."""

@@ -1,27 +1,33 @@
-"""A grounder that asks the teacher's own VLM for the item's boxes, and a lenient box parser.
+"""A grounder that asks the teacher's own VLM for the item's boxes, and the box parser.
 
 The prompt asks for JSON pixel boxes `{"boxes": [[x1, y1, x2, y2], ...]}`; models answer in their
-own trained conventions anyway, so the parser also reads Qwen2.5-VL's `bbox_2d` (pixels of the
-image as the model saw it), Gemini's `box_2d` ([ymin, xmin, ymax, xmax] on 0-1000), boxes
-normalised to 0-1 or 0-1000, corner or size keys, Qwen2-VL's `(x1,y1),(x2,y2)` box tokens and
-Florence-2's `<loc_N>` bins.
+own trained conventions anyway. The boxes are found leniently (JSON in a fence or not, any key,
+corner or size keys, `(x1,y1),(x2,y2)` pairs, `<loc_N>` tokens), but what their numbers mean is
+declared (`BOX_FORMATS`, `--grounder-box-format`), not guessed: under `auto` an answer whose
+numbers read as different boxes in pixels and in 0-1000 gets no box.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
+import threading
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from vlmvac.teacher.base import NoBox, Teacher
+from vlmvac.config import GROUNDER_BOX_FORMATS
+from vlmvac.teacher.base import AmbiguousBoxFormat, NoBox, Teacher
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache
 from vlmvac.teacher.parse import NONE_ITEM, normalise_item
 from vlmvac.teacher.throttle import Throttle, throttled
 from vlmvac.types import Frame, empty_boxes
+
+log = logging.getLogger(__name__)
 
 GROUND_PROMPT_VERSION = "vlmvac-ground-v1"
 
@@ -37,12 +43,70 @@ GROUND_PROMPT_TEMPLATE = (
     'If you cannot see any {item}, answer {{"boxes": []}}.'
 )
 
+
+@dataclass(frozen=True)
+class BoxFormat:
+    """How a model writes a box: the space its numbers are in, their order and their layout."""
+
+    space: str  # auto, pixels (of the frame sent), 0-1000, 0-1, resized or bins (<loc_N>)
+    says: str  # one line for the docs
+    yx: bool = False  # [ymin, xmin, ymax, xmax]
+    size: bool = False  # [x, y, width, height] (no format here writes it; auto weighs it)
+
+
+BOX_FORMATS: dict[str, BoxFormat] = {
+    "auto": BoxFormat(
+        "auto",
+        "only what the answer settles itself: Gemini's `box_2d`, Florence-2's `<loc_N>`, numbers "
+        "that fit one space alone; an answer that reads as different boxes in 0-1, pixels or "
+        "0-1000 (or, under `bbox`, as corners or as `[x, y, w, h]`) gets no box and one warning",
+    ),
+    "pixels": BoxFormat("pixels", "`[x1, y1, x2, y2]` in pixels of the frame as sent"),
+    "0-1000": BoxFormat("0-1000", "`[x1, y1, x2, y2]` normalised to 0-1000 of each side"),
+    "0-1": BoxFormat("0-1", "`[x1, y1, x2, y2]` normalised to 0-1 of each side"),
+    "resized": BoxFormat(
+        "resized",
+        "`[x1, y1, x2, y2]` in pixels of the model's resized input (Qwen's `smart_resize`: "
+        "each side rounded to a multiple of 28, the area kept within 3136-12845056 pixels)",
+    ),
+    "qwen2-vl": BoxFormat(
+        "0-1000", "`<|box_start|>(x1,y1),(x2,y2)<|box_end|>`, corners on 0-1000 (x first)"
+    ),
+    "qwen2.5-vl": BoxFormat(
+        "resized",
+        'JSON `[{"bbox_2d": [x1, y1, x2, y2], "label": ...}]`, corners in pixels of its '
+        "resized input (as `resized`)",
+    ),
+    "gemini": BoxFormat(
+        "0-1000", "JSON `box_2d`: `[ymin, xmin, ymax, xmax]` on 0-1000 (y first)", yx=True
+    ),
+    "florence-2": BoxFormat(
+        "bins",
+        "`<loc_x1><loc_y1><loc_x2><loc_y2>`: corners as bins 0-999 of 1/1000 of each side, "
+        "read at the bin's centre",
+    ),
+    "gpt-4o": BoxFormat(
+        "pixels", "`[x1, y1, x2, y2]` corners in pixels of the image sent, as the prompt asks"
+    ),
+}
+assert tuple(BOX_FORMATS) == GROUNDER_BOX_FORMATS  # the config's choices are these
+
+# Qwen2.5-VL-*-Instruct's preprocessor_config.json (vLLM and transformers read it): patches of
+# 14 merged 2 x 2, and the area bounds of its smart_resize.
+QWEN_FACTOR = 28
+QWEN_MIN_PIXELS = 56 * 56
+QWEN_MAX_PIXELS = 16384 * 28 * 28
+# Under auto a reading whose boxes pass a side by more than this share cannot be the answer's: a
+# box may overshoot a little, so a wide margin leaves more answers ambiguous, never misread.
+MARGIN = 0.25
+
 MAX_ANSWER_CHARS = 8000  # far more than any box list; longer text is not an answer
 _CORNERS = (("x1", "y1", "x2", "y2"), ("xmin", "ymin", "xmax", "ymax"))
 _CORNERS += (("left", "top", "right", "bottom"), ("x_min", "y_min", "x_max", "y_max"))
 _SIZES = (("x", "y", "width", "height"), ("x", "y", "w", "h"))
 _XYXY_KEYS = ("bbox_2d", "bbox", "box", "bounding_box", "coordinates", "coords")
 _YXYX_KEYS = ("box_2d",)  # Gemini
+_NAMED = "named"  # a box given by coordinate names (x1/y1/x2/y2, x/y/width/height): no order
 _NUM = r"-?\d+(?:\.\d+)?"
 _PAIR_BOX = re.compile(
     rf"\(\s*({_NUM})\s*,\s*({_NUM})\s*\)\s*,?\s*\(\s*({_NUM})\s*,\s*({_NUM})\s*\)"
@@ -50,11 +114,28 @@ _PAIR_BOX = re.compile(
 _LOC_BOX = re.compile(r"<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>")
 _FENCE = re.compile(r"```(?:json|JSON)?\s*(.*?)```", re.DOTALL)
 _THINKING = re.compile(r"<think>.*?</think>", re.DOTALL | re.IGNORECASE)
+_WARNED: set[str] = set()  # runs told that their answers are ambiguous
+_WARNED_LOCK = threading.Lock()
 
 
 def render_ground_prompt(item: str, count: int, width: int, height: int) -> str:
     """The grounding question for `item` (at most `count` boxes) in a width x height image."""
     return GROUND_PROMPT_TEMPLATE.format(item=item, count=count, width=width, height=height)
+
+
+def smart_resize(height: int, width: int) -> tuple[int, int]:
+    """The (height, width) Qwen2-VL's and Qwen2.5-VL's processors resize an image to: sides
+    rounded to multiples of 28, the area scaled into [QWEN_MIN_PIXELS, QWEN_MAX_PIXELS]."""
+    f = QWEN_FACTOR
+    h, w = max(f, round(height / f) * f), max(f, round(width / f) * f)
+    if h * w > QWEN_MAX_PIXELS:
+        shrink = math.sqrt(height * width / QWEN_MAX_PIXELS)
+        h = max(f, math.floor(height / shrink / f) * f)
+        w = max(f, math.floor(width / shrink / f) * f)
+    elif h * w < QWEN_MIN_PIXELS:
+        grow = math.sqrt(QWEN_MIN_PIXELS / (height * width))
+        h, w = math.ceil(height * grow / f) * f, math.ceil(width * grow / f) * f
+    return h, w
 
 
 def _number(v: Any) -> float | None:
@@ -86,31 +167,31 @@ def _from_keys(d: dict) -> list[float] | None:
     return None
 
 
-def _collect(value: Any, out: list[tuple[list[float], bool]], yx: bool = False, depth: int = 0):
-    """Every box in a JSON value as (numbers, y-first) pairs, in the order they appear."""
+def _collect(value: Any, out: list[tuple[list[float], str]], key: str = "", depth: int = 0):
+    """Every box in a JSON value as (numbers, the key they came under), in the order they appear."""
     if depth > 8:
         return
     four = _four(value)
     if four is not None:
-        out.append((four, yx))
+        out.append((four, key))
         return
     if isinstance(value, list):
         for v in value:
-            _collect(v, out, yx, depth + 1)
+            _collect(v, out, key, depth + 1)
         return
     if not isinstance(value, dict):
         return
     low = {str(k).lower(): v for k, v in value.items()}
-    for key in _YXYX_KEYS + _XYXY_KEYS:
-        if key in low:
-            _collect(low[key], out, key in _YXYX_KEYS, depth + 1)
+    for k in _YXYX_KEYS + _XYXY_KEYS:
+        if k in low:
+            _collect(low[k], out, k, depth + 1)
             return
     keyed = _from_keys(value)
     if keyed is not None:
-        out.append((keyed, False))
+        out.append((keyed, _NAMED))
         return
     for v in value.values():
-        _collect(v, out, yx, depth + 1)
+        _collect(v, out, key, depth + 1)
 
 
 def _json_values(text: str) -> Iterator[Any]:
@@ -139,57 +220,112 @@ def _json_values(text: str) -> Iterator[Any]:
         i = end
 
 
-def raw_boxes(text: str) -> tuple[list[tuple[list[float], bool]], str]:
-    """The boxes an answer gives, unscaled, with the convention they came in:
-    "json" (pixels, 0-1 or 0-1000: the numbers say which), "pairs" (the same) or "bins" (0-999)."""
+def raw_boxes(text: str) -> list[tuple[list[float], str]]:
+    """The boxes an answer gives, unscaled, each with where it came from: the JSON key it was
+    under ("" for none, "named" for coordinate names), "loc" (Florence-2 tokens) or "pair"."""
     text = _THINKING.sub(" ", text[:MAX_ANSWER_CHARS])  # a reasoning model's numbers are not boxes
     for value in _json_values(text):
-        found: list[tuple[list[float], bool]] = []
+        found: list[tuple[list[float], str]] = []
         _collect(value, found)
         if found:
-            return found, "json"
-    loc = [([float(g) for g in m.groups()], False) for m in _LOC_BOX.finditer(text)]
+            return found
+    loc = [([float(g) for g in m.groups()], "loc") for m in _LOC_BOX.finditer(text)]
     if loc:
-        return loc, "bins"
-    pairs = [([float(g) for g in m.groups()], False) for m in _PAIR_BOX.finditer(text)]
-    return pairs, "pairs"
+        return loc
+    return [([float(g) for g in m.groups()], "pair") for m in _PAIR_BOX.finditer(text)]
 
 
-def _scale(values: np.ndarray, yx: np.ndarray, kind: str, width: int, height: int) -> float:
-    """The coordinate range the boxes were given in: 1 (normalised), 1000 or 0 (pixels)."""
-    if kind == "bins":
-        return 1000.0
-    top = float(values.max()) if values.size else 0.0
-    if top <= 1.0:
-        return 1.0
-    # Pixels were asked for; numbers far past the image cannot be pixels (a box may overshoot a
-    # little). Gemini's box_2d is always 0-1000.
-    if yx.any() or (max(width, height) * 1.25 < top <= 1000.0):
-        return 1000.0
-    return 0.0
+def _pixels(
+    v: list[float], space: str, yx: bool, size: bool, width: int, height: int
+) -> list[float]:
+    """One box's numbers, read in `space` (y first when `yx`, `[x, y, w, h]` when `size`), as
+    frame pixel xyxy."""
+    x1, y1, x2, y2 = (v[1], v[0], v[3], v[2]) if yx else v
+    if size:
+        x2, y2 = x1 + x2, y1 + y2
+    off, sx, sy = 0.0, 1.0, 1.0
+    if space == "resized":
+        rh, rw = smart_resize(height, width)
+        sx, sy = width / rw, height / rh
+    elif space == "0-1":
+        sx, sy = width, height
+    elif space in ("0-1000", "bins"):
+        sx, sy = width / 1000, height / 1000
+        off = 0.5 if space == "bins" else 0.0  # Florence-2 reads a bin at its centre
+    return [(x1 + off) * sx, (y1 + off) * sy, (x2 + off) * sx, (y2 + off) * sy]
 
 
-def parse_boxes(text: str, width: int, height: int, limit: int | None = None) -> np.ndarray:
-    """(N, 4) float32 pixel xyxy boxes from a VLM's grounding answer, in its order.
-
-    Non-finite, wrong-arity, reversed and degenerate (under a pixel a side once clipped to the
-    image) boxes are dropped, so are repeats; at most `limit`. Garbage gives (0, 4).
-    """
-    found, kind = raw_boxes(text)
-    found = [(v, yx) for v, yx in found if all(math.isfinite(x) for x in v)]
-    if not found:
-        return empty_boxes()
-    values = np.array([v for v, _ in found], np.float64)
-    yx = np.array([y for _, y in found], bool)
-    values[yx] = values[yx][:, [1, 0, 3, 2]]
-    scale = _scale(values, yx, kind, width, height)
-    if scale:
-        values = values * np.array([width, height, width, height]) / scale
+def _usable(values: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The ordered boxes, clipped, at least a pixel a side, without repeats, in their order."""
     ordered = (values[:, 2] > values[:, 0]) & (values[:, 3] > values[:, 1])
     boxes = np.clip(values[ordered], 0, [width, height, width, height])
     boxes = boxes[(boxes[:, 2] - boxes[:, 0] >= 1) & (boxes[:, 3] - boxes[:, 1] >= 1)]
     _, first = np.unique(boxes.round(1), axis=0, return_index=True)
-    boxes = boxes[np.sort(first)]
+    return boxes[np.sort(first)]
+
+
+def _inside(values: np.ndarray, width: int, height: int) -> bool:
+    """Whether every box lies on the frame, give or take MARGIN of a side."""
+    side = np.array([width, height, width, height], np.float64)
+    return bool(((values >= -MARGIN * side) & (values <= (1 + MARGIN) * side)).all())
+
+
+def _auto(found: list[tuple[list[float], str]], width: int, height: int) -> np.ndarray:
+    """The boxes of the one reading that fits the frame, or every reading's if they agree."""
+    layouts = (False, True) if any(key == "bbox" for _, key in found) else (False,)
+    agreed: dict[bytes, np.ndarray] = {}
+    names: list[str] = []
+    for space in ("0-1", "pixels", "0-1000"):
+        for size in layouts:
+            read = []
+            for v, key in found:
+                if key == "box_2d":  # Gemini's, and only Gemini's
+                    read.append(_pixels(v, "0-1000", True, False, width, height))
+                elif key == "loc":  # Florence-2's bins
+                    read.append(_pixels(v, "bins", False, False, width, height))
+                else:  # Qwen2.5-VL's bbox_2d pixels are of its resized input
+                    own = "resized" if space == "pixels" and key == "bbox_2d" else space
+                    wh = size and key == "bbox"  # COCO's bbox is [x, y, w, h]
+                    read.append(_pixels(v, own, False, wh, width, height))
+            values = np.array(read, np.float64)
+            boxes = _usable(values, width, height) if _inside(values, width, height) else None
+            if boxes is not None and len(boxes):
+                agreed.setdefault(boxes.round(1).tobytes(), boxes)
+                names.append(space + (" as [x, y, w, h]" if size else ""))
+    if len(agreed) > 1:
+        said = ", ".join(names[:-1]) + " and " + names[-1]
+        raise AmbiguousBoxFormat(
+            f"the box format is ambiguous: the numbers read as different boxes in {said}; "
+            "--grounder-box-format says which",
+            tuple(names),
+        )
+    return next(iter(agreed.values()), np.zeros((0, 4)))
+
+
+def parse_boxes(
+    text: str, width: int, height: int, limit: int | None = None, box_format: str = "auto"
+) -> np.ndarray:
+    """(N, 4) float32 pixel xyxy boxes from a VLM's grounding answer, in its order, its numbers
+    read as `box_format` (a name of BOX_FORMATS) says.
+
+    Non-finite, wrong-arity, reversed and degenerate (under a pixel a side once clipped to the
+    image) boxes are dropped, so are repeats; at most `limit`. Garbage gives (0, 4). Under
+    `auto`, an answer whose readings give different boxes raises `AmbiguousBoxFormat`.
+    """
+    fmt = BOX_FORMATS[box_format]
+    found = [(v, key) for v, key in raw_boxes(text) if all(math.isfinite(x) for x in v)]
+    if not found:
+        return empty_boxes()
+    if fmt.space == "auto":
+        boxes = _auto(found, width, height)
+    else:
+        read = [
+            _pixels(
+                v, fmt.space, fmt.yx and key != _NAMED, fmt.size and key != _NAMED, width, height
+            )
+            for v, key in found
+        ]
+        boxes = _usable(np.array(read, np.float64), width, height)
     return boxes[:limit].astype(np.float32)
 
 
@@ -197,9 +333,11 @@ class VLMGrounder:
     """Asks the teacher's VLM (any client with `asking`, e.g. `OpenAIVLM`) to box the item.
 
     The question goes out like the teacher's (same endpoint, model, key, timeout, retries),
-    inside `throttle` and behind `cache` (keyed by image, item and count). Boxes come best
-    first as the model listed them, all scored 1. An answer without a usable box raises
-    `NoBox`, which names what the model said; a transport failure raises the `TeacherError`.
+    inside `throttle` and behind `cache` (keyed by image, item and count). The answer's numbers
+    are read as `box_format` (a name of BOX_FORMATS) says. Boxes come best first as the model
+    listed them, all scored 1. An answer without a usable box raises `NoBox`, which names what
+    the model said (`AmbiguousBoxFormat` under auto, told once per `run` in a warning too); a
+    transport failure raises the `TeacherError`.
     """
 
     name = "vlm"
@@ -212,14 +350,22 @@ class VLMGrounder:
         cache: ReplyCache | None = None,
         throttle: Throttle | None = None,
         max_boxes: int = 20,
+        box_format: str = "auto",
+        run: str = "",
     ):
+        if box_format not in BOX_FORMATS:
+            raise ValueError(
+                f"unknown box format {box_format!r}; choose from {', '.join(BOX_FORMATS)}"
+            )
         self.vlm = vlm
         self.cache = cache
         self.throttle = throttle
         self.max_boxes = int(max_boxes)
+        self.box_format = box_format
+        self.run = run or f"grounder-{id(self)}"  # whom the ambiguity warning is given once
 
     def __repr__(self) -> str:
-        return f"VLMGrounder({self.vlm!r}, cache={self.cache!r})"
+        return f"VLMGrounder({self.vlm!r}, cache={self.cache!r}, box_format={self.box_format!r})"
 
     def asker(self, item: str, count: int, width: int, height: int) -> Teacher:
         """The teacher-like client that asks for `count` boxes of `item`."""
@@ -236,8 +382,29 @@ class VLMGrounder:
         h, w = frame.image.shape[:2]
         n = min(max(int(count), 1), self.max_boxes)
         reply = self.asker(item, n, w, h).ask(frame)
-        boxes = parse_boxes(reply.raw, w, h, n)
+        said = reply.raw if len(reply.raw) <= 200 else reply.raw[:200] + "..."
+        try:
+            boxes = parse_boxes(reply.raw, w, h, n, self.box_format)
+        except AmbiguousBoxFormat as e:
+            self._warn_once(frame, e)
+            raise AmbiguousBoxFormat(f"{e} (the grounder's answer {said!r})", e.readings) from None
         if not len(boxes):
-            said = reply.raw if len(reply.raw) <= 200 else reply.raw[:200] + "..."
             raise NoBox(f"no usable box for {item!r} in the grounder's answer {said!r}")
         return boxes, np.ones(len(boxes), np.float32)
+
+    def _warn_once(self, frame: Frame, e: AmbiguousBoxFormat) -> None:
+        """One warning line per run: its answers get no box until the format is declared."""
+        with _WARNED_LOCK:
+            if self.run in _WARNED:
+                return
+            _WARNED.add(self.run)
+        names = ", ".join(name for name in BOX_FORMATS if name != "auto")
+        log.warning(
+            "the VLM grounder cannot tell how %s writes boxes (frame %r reads as different boxes "
+            "in %s): its answers get no box (no_box) until --grounder-box-format names the "
+            "format: %s (docs/real-teachers.md)",
+            getattr(self.vlm, "model", "the model"),
+            frame.frame_id,
+            ", ".join(e.readings),
+            names,
+        )
