@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,13 +126,13 @@ def test_smart_resize_is_the_qwen_processors(h: int, w: int) -> None:
 @pytest.mark.parametrize(
     ("answer", "w", "h", "declared", "box"),
     [
-        # Qwen2-VL's 0-1000 tokens on a 640 x 480 frame (read as pixels before)
+        # Qwen2-VL's 0-1000 tokens on a 640 x 480 frame, whose pixels they fit too
         ("nail(250,250),(500,500)", 640, 480, "qwen2-vl", [160, 120, 320, 240]),
-        # 0-1000 under a plain key on a frame of 800 px or more (read as pixels before)
+        # 0-1000 under a plain key on a frame of 800 px or more
         ('{"boxes": [[250, 250, 500, 750]]}', 1024, 768, "0-1000", [256, 192, 512, 576]),
         # Qwen2.5-VL's bbox_2d: its resized input or 0-1000 (Qwen3-VL's) are both on the frame
         ('[{"bbox_2d": [161, 119, 322, 357]}]', 640, 480, "qwen2.5-vl", TRUE),
-        # COCO's [x, y, w, h] under bbox (read as corners before)
+        # under bbox: corners, or COCO's [x, y, w, h]
         ('[{"bbox": [160, 120, 320, 360]}]', 640, 480, "gpt-4o", TRUE),
         # what GPT-4o answers, which 0-1000 reads too
         ('{"boxes": [[160, 120, 320, 360]]}', 640, 480, "gpt-4o", TRUE),
@@ -161,15 +162,20 @@ def test_every_box_format_is_a_config_choice_and_says_what_it_reads() -> None:
         VLMGrounder(object(), box_format="qwen")
     assert tuple(BOX_FORMATS) == GROUNDER_BOX_FORMATS
     assert all(fmt.says for fmt in BOX_FORMATS.values())
+    doc = (Path(__file__).parents[1] / "docs" / "real-teachers.md").read_text()
+    for name in BOX_FORMATS:  # one line each
+        assert doc.count(f"    - `{name}`") == 1, name
     assert BOX_FORMATS["gemini"].yx and not any(
         f.yx for n, f in BOX_FORMATS.items() if n != "gemini"
     )
-    assert {n: f.space for n, f in BOX_FORMATS.items() if "-" in n and n[0].isalpha()} == {
-        "qwen2-vl": "0-1000",
-        "qwen2.5-vl": "resized",
-        "florence-2": "bins",
-        "gpt-4o": "pixels",
-    }
+    families = ("qwen2-vl", "qwen2.5-vl", "gemini", "florence-2", "gpt-4o")
+    assert [BOX_FORMATS[n].space for n in families] == [
+        "0-1000",
+        "resized",
+        "0-1000",
+        "bins",
+        "pixels",
+    ]
 
 
 @pytest.mark.parametrize(

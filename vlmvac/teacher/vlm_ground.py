@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from vlmvac.config import GROUNDER_BOX_FORMATS
 from vlmvac.teacher.base import AmbiguousBoxFormat, NoBox, Teacher
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache
 from vlmvac.teacher.parse import NONE_ITEM, normalise_item
@@ -46,14 +45,14 @@ GROUND_PROMPT_TEMPLATE = (
 
 @dataclass(frozen=True)
 class BoxFormat:
-    """How a model writes a box: the space its numbers are in, their order and their layout."""
+    """How a model writes a box's corners: the space its numbers are in, and their order."""
 
     space: str  # auto, pixels (of the frame sent), 0-1000, 0-1, resized or bins (<loc_N>)
     says: str  # one line for the docs
     yx: bool = False  # [ymin, xmin, ymax, xmax]
-    size: bool = False  # [x, y, width, height] (no format here writes it; auto weighs it)
 
 
+# The choices of RunConfig.grounder_box_format, in its order.
 BOX_FORMATS: dict[str, BoxFormat] = {
     "auto": BoxFormat(
         "auto",
@@ -89,7 +88,6 @@ BOX_FORMATS: dict[str, BoxFormat] = {
         "pixels", "`[x1, y1, x2, y2]` corners in pixels of the image sent, as the prompt asks"
     ),
 }
-assert tuple(BOX_FORMATS) == GROUNDER_BOX_FORMATS  # the config's choices are these
 
 # Qwen2.5-VL-*-Instruct's preprocessor_config.json (vLLM and transformers read it): patches of
 # 14 merged 2 x 2, and the area bounds of its smart_resize.
@@ -319,12 +317,8 @@ def parse_boxes(
     if fmt.space == "auto":
         boxes = _auto(found, width, height)
     else:
-        read = [
-            _pixels(
-                v, fmt.space, fmt.yx and key != _NAMED, fmt.size and key != _NAMED, width, height
-            )
-            for v, key in found
-        ]
+        yx = [fmt.yx and key != _NAMED for _, key in found]  # names say which is x
+        read = [_pixels(v, fmt.space, y, False, width, height) for (v, _), y in zip(found, yx)]
         boxes = _usable(np.array(read, np.float64), width, height)
     return boxes[:limit].astype(np.float32)
 
