@@ -418,7 +418,11 @@ def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path,
             assert "ambiguous" in r.error and "pixels and 0-1000" in r.error
             assert "--grounder-box-format" in r.error and AMBIGUOUS in r.error
         [told] = _ambiguity_warnings(caplog)
-        assert "--grounder-box-format" in told and "qwen2-vl-7b" in told
+        assert (
+            "--grounder-box-format" in told
+            and "qwen2-vl-7b" in told
+            and "pixels and 0-1000" in told
+        )
         assert len(told.splitlines()) == 1 and "qwen2.5-vl" in told and "gemini" in told
         day("run-b")
         assert len(_ambiguity_warnings(caplog)) == 2  # another run is told too

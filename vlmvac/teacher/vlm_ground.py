@@ -268,6 +268,11 @@ def _inside(values: np.ndarray, width: int, height: int) -> bool:
     return bool(((values >= -MARGIN * side) & (values <= (1 + MARGIN) * side)).all())
 
 
+def _and(names: list[str] | tuple[str, ...]) -> str:
+    """'a, b and c'."""
+    return " and ".join([", ".join(names[:-1]), names[-1]] if len(names) > 1 else names)
+
+
 def _auto(found: list[tuple[list[float], str]], width: int, height: int) -> np.ndarray:
     """The boxes of the one reading that fits the frame, or every reading's if they agree."""
     layouts = (False, True) if any(key == "bbox" for _, key in found) else (False,)
@@ -291,10 +296,9 @@ def _auto(found: list[tuple[list[float], str]], width: int, height: int) -> np.n
                 agreed.setdefault(boxes.round(1).tobytes(), boxes)
                 names.append(space + (" as [x, y, w, h]" if size else ""))
     if len(agreed) > 1:
-        said = ", ".join(names[:-1]) + " and " + names[-1]
         raise AmbiguousBoxFormat(
-            f"the box format is ambiguous: the numbers read as different boxes in {said}; "
-            "--grounder-box-format says which",
+            f"the box format is ambiguous: the numbers read as different boxes in "
+            f"{_and(names)}; --grounder-box-format says which",
             tuple(names),
         )
     return next(iter(agreed.values()), np.zeros((0, 4)))
@@ -392,13 +396,14 @@ class VLMGrounder:
             if self.run in _WARNED:
                 return
             _WARNED.add(self.run)
-        names = ", ".join(name for name in BOX_FORMATS if name != "auto")
+        *others, last = [name for name in BOX_FORMATS if name != "auto"]
+        names = f"{', '.join(others)} or {last}"
         log.warning(
             "the VLM grounder cannot tell how %s writes boxes (frame %r reads as different boxes "
             "in %s): its answers get no box (no_box) until --grounder-box-format names the "
             "format: %s (docs/real-teachers.md)",
             getattr(self.vlm, "model", "the model"),
             frame.frame_id,
-            ", ".join(e.readings),
+            _and(e.readings),
             names,
         )
