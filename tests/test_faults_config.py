@@ -1,5 +1,5 @@
-"""RunConfig refuses what no run can use (issue 20): non-finite numbers, integers past the pool's
-int64 columns, endpoints that are not http(s) and an empty storage."""
+"""RunConfig refuses what no run can use (issues 20, 32): non-finite numbers, numbers past each
+field's ceiling or the pool's int64 columns, endpoints that are not http(s) and an empty storage."""
 
 from __future__ import annotations
 
@@ -7,9 +7,17 @@ from dataclasses import fields
 
 import pytest
 
-from vlmvac.config import INT64_MAX, ConfigError, RunConfig, default_storage, url_problem
+from vlmvac.config import (
+    INT64_MAX,
+    MAX_ERROR_SCALE,
+    ConfigError,
+    RunConfig,
+    default_storage,
+    url_problem,
+)
 
 FLOATS = [f.name for f in fields(RunConfig) if "float" in str(f.type)]
+NUMBERS = [f for f in fields(RunConfig) if "float" in str(f.type) or "int" in str(f.type)]
 
 
 def test_every_float_field_is_covered() -> None:
@@ -22,6 +30,40 @@ def test_no_float_field_takes_nan_or_inf(name: str, value: float, tmp_path) -> N
     with pytest.raises(ConfigError, match="finite") as e:
         RunConfig(storage=tmp_path, **{name: value})
     assert e.value.field == name
+
+
+def test_every_numeric_field_has_both_bounds() -> None:
+    assert len(NUMBERS) > 20 and "teacher_error_scale" in {f.name for f in NUMBERS}
+    for f in NUMBERS:
+        low = f.metadata.get("ge", f.metadata.get("gt"))
+        assert low is not None and "le" in f.metadata, f.name
+        assert low < f.metadata["le"] <= INT64_MAX, f.name
+        assert f.default is None or low <= f.default <= f.metadata["le"], f.name
+
+
+@pytest.mark.parametrize("f", NUMBERS, ids=[f.name for f in NUMBERS])
+def test_every_numeric_field_refuses_past_its_ceiling_and_below_its_floor(f, tmp_path) -> None:
+    kind = float if "float" in str(f.type) else int
+    low = f.metadata.get("ge", f.metadata.get("gt"))
+    past = [kind(f.metadata["le"]) + kind(1), 1e308 if kind is float else INT64_MAX]
+    below = [kind(low) - kind(1)] + ([kind(low)] if "gt" in f.metadata else [])
+    for value in past[: 1 if f.metadata["le"] == INT64_MAX else 2] + below:
+        with pytest.raises(ConfigError) as e:
+            RunConfig(storage=tmp_path, **{f.name: value})
+        assert e.value.field == f.name and "must" in str(e.value), value
+    RunConfig(storage=tmp_path, **{f.name: kind(f.metadata["le"])})  # the ceiling itself is taken
+
+
+def test_the_error_scale_ceiling_keeps_every_rate_a_probability() -> None:
+    from vlmvac.teacher.profile import PROFILES, make_profile, rates
+
+    for name in PROFILES:
+        top = make_profile(name, MAX_ERROR_SCALE)
+        assert all(getattr(top, k) < 1 for k in rates()), name  # none clipped
+    # the ceiling is the default profile's largest rate's reciprocal, rounded down
+    assert int(1 / max(getattr(make_profile("default"), k) for k in rates())) == MAX_ERROR_SCALE
+    with pytest.raises(ConfigError, match="<= 3"):
+        RunConfig(teacher_error_scale=1e6)
 
 
 @pytest.mark.parametrize("seed", [INT64_MAX + 1, 99999999999999999999999])

@@ -26,6 +26,16 @@ WORLDS = ("paper", "large")
 DEVICES = ("cpu", "cuda")
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # safe as one directory name
+# The pool stores integers as int64 (vlmvac.pool.schema).
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+# Ceilings of the numeric fields, past any real run, each said in its option's --help.
+MAX_DAYS = 10_000  # 27 years of nights
+MAX_FRAMES = 100_000  # frames of one day (or of a buffer): far past the paper's 270
+MAX_EPOCHS = 1_000  # the paper trains 100 a night
+HOUR, WEEK = 3600.0, 7 * 24 * 3600.0
+# The simulated teacher's error scale: the largest rate of every profile (0.3) times this stays
+# a probability; past it rates clip at 1 and every answer errs the same way.
+MAX_ERROR_SCALE = 3.0
 
 
 class ConfigError(ValueError):
@@ -66,8 +76,8 @@ class RunConfig:
         "balanced (equal per teacher-named item and floor), vision-replay (k-means on image "
         "features)",
     )
-    seed: int = _opt(0, "world and model seed", ge=0)
-    days: int = _opt(9, "virtual days to run", ge=1, results=False)
+    seed: int = _opt(0, "world and model seed", ge=0, le=INT64_MAX)
+    days: int = _opt(9, "virtual days to run", ge=1, le=MAX_DAYS, results=False)
     # frames
     source: str = _opt(
         "world",
@@ -82,9 +92,15 @@ class RunConfig:
         "large-METHOD-sSEED)",
         choices=WORLDS,
     )
-    frames_per_day: int = _opt(270, "frames per virtual day (the paper: about 270)", ge=1)
+    frames_per_day: int = _opt(
+        270,
+        "frames per virtual day of the synthetic world (the paper: about 270); folder, video "
+        "and rosbag sources give every frame a day holds (video and rosbag: every K-th, @K)",
+        ge=1,
+        le=MAX_FRAMES,
+    )
     image_size: int = _opt(
-        128, "frame side in pixels for the synthetic world and the student", ge=16
+        128, "frame side in pixels for the synthetic world and the student", ge=16, le=2048
     )
     # gate
     gate_threshold: float = _opt(
@@ -120,6 +136,7 @@ class RunConfig:
         "deadline on each request to the VLM teacher, connect plus every byte of the reply "
         "(seconds); one frame's tries and waits together end within 2 x this + 5",
         gt=0.0,
+        le=HOUR,
         results=False,
     )
     teacher_api_key_secret: str | None = _opt(
@@ -142,8 +159,11 @@ class RunConfig:
         1.0,
         "simulated teacher: every rate of --teacher-profile times this (0: the oracle's answers)",
         ge=0.0,
+        le=MAX_ERROR_SCALE,
     )
-    teacher_concurrency: int = _opt(4, "teacher requests in flight at once", ge=1, results=False)
+    teacher_concurrency: int = _opt(
+        4, "teacher requests in flight at once", ge=1, le=256, results=False
+    )
     teacher_fleet_limit: int = _opt(
         0,
         "under Prefect, teacher requests in flight at once across every run of the fleet: each "
@@ -151,12 +171,14 @@ class RunConfig:
         "many slots when missing; `vlmvac deploy` sets it; `prefect gcl update` changes it) "
         "(default: 0, no fleet limit)",
         ge=0,
+        le=10_000,
         results=False,
     )
     query_timeout_s: float | None = _opt(
         None,
         "under Prefect, the query-teacher step fails after this many seconds (default: no limit)",
         gt=0.0,
+        le=WEEK,
         results=False,
     )
     max_teacher_failures: float = _opt(
@@ -165,6 +187,7 @@ class RunConfig:
         "share below 1 or a count from 1; fewer failures leave the day not done too, so a "
         "re-run asks them again",
         ge=0.0,
+        le=1_000_000,
         results=False,
     )
     teacher_breaker: int = _opt(
@@ -173,12 +196,14 @@ class RunConfig:
         "requests (each after its retries) after which "
         "the day stops asking and fails (0: never)",
         ge=0,
+        le=10_000,
         results=False,
     )
     max_queries_per_day: int | None = _opt(
         None,
         "teacher budget per day; uncertain frames beyond it are recorded as deferred",
         ge=0,
+        le=MAX_FRAMES,
     )
     # Confident frames also asked, only to score the student against the teacher (never trained
     # on); None: all of them with the free simulated teacher, 5% with a real one.
@@ -240,8 +265,10 @@ class RunConfig:
     image_features: str = _opt(
         "colour", "image features that vision-replay clusters: colour, student"
     )
-    buffer_size: int = _opt(300, "replay buffer size (frames trained each night)", ge=1)
-    n_clusters: int = _opt(20, "k-means clusters for language replay", ge=1)
+    buffer_size: int = _opt(
+        300, "replay buffer size (frames trained each night)", ge=1, le=MAX_FRAMES
+    )
+    n_clusters: int = _opt(20, "k-means clusters for language replay", ge=1, le=10_000)
     # student
     student: str = _opt(
         "builtin",
@@ -264,9 +291,11 @@ class RunConfig:
         choices=BASES,
     )
     pretrain_frames: int = _opt(
-        1500, "frames of the pretraining world for the student's base", ge=1
+        1500, "frames of the pretraining world for the student's base", ge=1, le=MAX_FRAMES
     )
-    pretrain_epochs: int = _opt(12, "epochs of pretraining for the student's base", ge=1)
+    pretrain_epochs: int = _opt(
+        12, "epochs of pretraining for the student's base", ge=1, le=MAX_EPOCHS
+    )
     base_dir: str | None = _opt(
         None, "folder where pretrained bases are cached (default: STORAGE/base)", results=False
     )
@@ -276,11 +305,13 @@ class RunConfig:
         30,
         "training epochs per night, the same for every method (the paper: 100 on a GPU)",
         ge=0,
+        le=MAX_EPOCHS,
     )
     holdout_frames: int = _opt(
         60,
         "held-out frames per room seen so far, scored after each night (forgetting); 0: off",
         ge=0,
+        le=10_000,
     )
     # A wall-clock cap per night breaks comparability between methods: off unless asked for.
     max_train_seconds: float | None = _opt(
@@ -288,12 +319,14 @@ class RunConfig:
         "cap on training time per night (seconds); off by default because a wall-clock cap "
         "gives methods unequal budgets and breaks comparability",
         gt=0.0,
+        le=WEEK,
     )
     fine_tune_timeout_s: float | None = _opt(
         None,
         "under Prefect, the fine-tune step fails after this many seconds (default: no limit); "
         "unlike --max-train-seconds it never shortens training, it fails the day",
         gt=0.0,
+        le=WEEK,
         results=False,
     )
     energy_idle_s: float = _opt(
@@ -301,9 +334,10 @@ class RunConfig:
         "with NVML, idle GPU power is averaged over this long before each night's training "
         "and subtracted (the paper's protocol)",
         ge=0.0,
+        le=HOUR,
         results=False,
     )
-    threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0, results=False)
+    threads: int = _opt(0, "torch CPU threads (0: up to 2)", ge=0, le=1024, results=False)
     storage: StoragePath = _opt(
         default_storage,
         "data root: a folder, file://PATH or s3://BUCKET/PREFIX; Parquet pool, images, "
@@ -361,10 +395,6 @@ class RunConfig:
         """The inverse of `to_dict`, ignoring unknown keys."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
-
-
-# The pool stores integers as int64 (vlmvac.pool.schema).
-INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
 _USERINFO = re.compile(r"^([^:/?#]*:)?//[^/?#]*@")
