@@ -39,8 +39,16 @@ from .commands import (
 from .commands_pool import cmd_migrate, cmd_report, cmd_sql
 from .errors import clear_errors, no_traceback
 from .options import (
+    DAY,
     NO_PLOTS_HELP,
     PER_RUN,
+    PORT,
+    ROBOTS,
+    SEED,
+    SHARE,
+    WORKERS,
+    Number,
+    Numbers,
     Parser,
     add_run_options,
     add_runs,
@@ -49,16 +57,12 @@ from .options import (
     add_workers,
     checked_config,
     csv_list,
+    document_bounds,
     field_help,
-    finite_share,
-    integer,
     memory_size,
     method_list,
-    non_negative,
     not_a_file,
-    port,
-    positive,
-    seconds,
+    prefect_name,
 )
 from .terminal import add_verbosity, configure
 
@@ -69,7 +73,7 @@ def _nightly_options(p: argparse.ArgumentParser) -> None:
     """What `serve` and `deploy` share: --last-day and every run option but --days."""
     p.add_argument(
         "--last-day",
-        type=positive,
+        type=DAY,
         default=None,
         metavar="N",
         help="stop after day N: once it is done a firing runs nothing (default: no last day, "
@@ -126,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rp.add_argument(
         "--buffer-sizes",
-        type=lambda s: [positive(x) for x in csv_list(s)],
+        type=Numbers(Number.of_field("buffer_size")),
         default=None,
         help="comma-separated buffer sizes, a sweep: the buffered methods run at each (runs "
         "named ...-bSIZE past --buffer-size); Table I is --buffer-size's (default: it alone)",
@@ -163,9 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
         "fleet",
         help="N robots, each in its own home, running days 1..D per method, fanned out on Dask",
     )
-    f.add_argument(
-        "--robots", type=positive, required=True, help="robots robot-0..robot-{N-1} (N >= 1)"
-    )
+    f.add_argument("--robots", type=ROBOTS, required=True, help="robots robot-0..robot-{N-1}")
     f.add_argument(
         "--methods",
         type=method_list,
@@ -175,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     where = f.add_mutually_exclusive_group()
     where.add_argument(
         "--workers",
-        type=positive,
+        type=WORKERS,
         default=2,
         help="worker processes of a local Dask cluster, one thread each (default: 2)",
     )
@@ -198,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     o = sub.add_parser("day", help="run one operating day of one run as a Prefect flow")
     o.add_argument(
-        "--day", type=integer, required=True, help="the virtual day (the previous day must be done)"
+        "--day", type=DAY, required=True, help="the virtual day (the previous day must be done)"
     )
     add_run_options(o, skip=("days",))
     o.set_defaults(func=cmd_day)
@@ -209,12 +211,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--frames",
-        type=positive,
+        type=Number.of_field("frames_per_day"),
         default=700,
         help="world frames across the 3 rooms (default: 700)",
     )
-    c.add_argument("--clusters", type=positive, default=20, help="k-means clusters (default: 20)")
-    c.add_argument("--seed", type=non_negative, default=0, help="seed (default: 0)")
+    c.add_argument(
+        "--clusters",
+        type=Number.of_field("n_clusters"),
+        default=20,
+        help="k-means clusters (default: 20)",
+    )
+    c.add_argument("--seed", type=SEED, default=0, help="seed (default: 0)")
     c.add_argument(
         "--features",
         type=csv_list,
@@ -246,12 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument(
         "--run", required=True, help="run id, e.g. replay-s0 (see: vlmvac sql 'SELECT * FROM runs')"
     )
-    pr.add_argument(
-        "--day", type=positive, required=True, help="use the student trained after this day"
-    )
+    pr.add_argument("--day", type=DAY, required=True, help="use the student trained after this day")
     pr.add_argument(
         "--threshold",
-        type=finite_share,
+        type=SHARE,
         default=0.5,
         help="draw and print boxes at or above this confidence (default: 0.5)",
     )
@@ -270,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--format", choices=("yolo",), default="yolo", help="dataset format (default: yolo)"
     )
     ex.add_argument("--run", required=True, help="run id, e.g. replay-s0")
-    ex.add_argument("--day", type=positive, required=True, help="the day whose buffer to export")
+    ex.add_argument("--day", type=DAY, required=True, help="the day whose buffer to export")
     add_storage(ex)
     ex.set_defaults(func=cmd_export)
 
@@ -306,13 +311,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument(
         "--limit",
-        type=non_negative,
+        type=Number(int, 0, 1_000_000_000),
         default=10_000,
         help="row cap, said when it cuts (default: 10000; 0: none)",
     )
     q.add_argument(
         "--timeout",
-        type=seconds,
+        type=Number(float, 0.0, 86_400.0),
         default=300.0,
         help="seconds before the query stops (default: 300; 0: none)",
     )
@@ -331,11 +336,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--cron", default="0 2 * * *", help="cron schedule (default: '0 2 * * *', 02:00 nightly)"
     )
     s.add_argument(
-        "--name", default="vlmvac-nightly", help="deployment name (default: vlmvac-nightly)"
+        "--name",
+        type=prefect_name,
+        default="vlmvac-nightly",
+        help="deployment name (default: vlmvac-nightly)",
     )
     s.add_argument(
         "--port",
-        type=port,
+        type=PORT,
         default=4200,
         help="port of the Prefect server started when PREFECT_API_URL is unset",
     )
@@ -366,14 +374,17 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dp.add_argument(
-        "--pool", required=True, help="the work pool (created as a process pool when missing)"
+        "--pool",
+        type=prefect_name,
+        required=True,
+        help="the work pool (created as a process pool when missing)",
     )
     dp.add_argument(
         "--cron", default="0 2 * * *", help="cron schedule, UTC (default: '0 2 * * *', 02:00)"
     )
     dp.add_argument(
         "--robots",
-        type=positive,
+        type=ROBOTS,
         default=None,
         metavar="N",
         help="deploy robots robot-0 ... robot-(N-1), one deployment each (default: the one "
@@ -383,6 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     dp.set_defaults(func=cmd_deploy)
     for command in sub.choices.values():
         add_verbosity(command)
+        document_bounds(command)
     return p
 
 

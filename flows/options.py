@@ -14,7 +14,9 @@ import typing
 from dataclasses import MISSING, fields
 from pathlib import Path
 
-from vlmvac.config import INT64_MAX, ConfigError, RunConfig
+from vlmvac.config import ConfigError, RunConfig
+from vlmvac.deadline import ascii_key
+from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, filesystem, is_remote, location
 
 
@@ -61,8 +63,10 @@ def _add_field(
     if "(default:" not in help_:
         help_ += f" (default: {default})"
     kind = _field_type(_HINTS[name])
-    checks = {float: finite, int: integer}
-    kind = (check or storage_root) if name == "storage" else checks.get(kind, kind)
+    if kind in (int, float):
+        kind = Number.of_field(name)
+    elif name == "storage":
+        kind = check or storage_root
     p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=kind, default=default, help=help_)
 
 
@@ -83,11 +87,10 @@ def add_teacher_profile(p: argparse.ArgumentParser) -> None:
     """--teacher-profile and --teacher-error-scale alone, for cluster-eval's simulated teacher."""
     for name in ("teacher_profile", "teacher_error_scale"):
         f = _FIELDS[name]
-        kind = {float: non_negative_float}.get(_field_type(typing.get_type_hints(RunConfig)[name]))
         p.add_argument(
             f"--{name.replace('_', '-')}",
             dest=name,
-            type=kind or str,
+            type=Number.of_field(name) if _HINTS[name] is float else str,
             choices=f.metadata.get("choices"),
             default=f.default,
             help=f.metadata["help"].replace("%", "%%") + f" (default: {f.default})",
@@ -142,6 +145,20 @@ def checked_config(args: argparse.Namespace) -> None:
             f"argument --{name}: {getattr(cfg, name)} needs a key: set OPENAI_API_KEY, or "
             "--teacher-api-key-secret, or --teacher-base-url for a local server"
         )
+    key = os.environ.get("OPENAI_API_KEY")
+    if key and _backends().key_users(cfg):
+        try:
+            ascii_key(key, "OPENAI_API_KEY")
+        except ValueError as e:
+            args.parser.error(str(e))
+    # a deployment's or a remote cluster's runs use their own machines' GPUs and weights
+    if args.command != "deploy" and not getattr(args, "dask_address", None):
+        for name, why in _backends().local_problems(cfg):
+            args.parser.error(f"argument --{name.replace('_', '-')}: {why}")
+    if getattr(args, "port", None) and not args.no_server and not os.environ.get("PREFECT_API_URL"):
+        why = port_taken(args.port)
+        if why:
+            args.parser.error(f"argument --port: {why}")
     if hasattr(args, "cron"):
         _check_cron(args)
     if getattr(args, "dask_address", None):
@@ -220,12 +237,10 @@ def check_unchanged(cfg: RunConfig, day: int | None = None) -> None:
 
 
 def _check_day(args: argparse.Namespace, cfg: RunConfig) -> None:
-    """--day must be 1, or follow a finished day of the run."""
+    """--day (from 1) must be 1, or follow a finished day of the run."""
     from vlmvac.pipeline.runs import day_done, next_day
 
     day = args.day
-    if day < 1:
-        args.parser.error(f"argument --day: days start at 1, got {day}")
     if day > 1 and not (cfg.storage.is_dir() and day_done(cfg, day - 1)):
         nxt = next_day(cfg) if cfg.storage.is_dir() else 1
         args.parser.error(
@@ -250,7 +265,7 @@ def add_workers(p: argparse.ArgumentParser) -> None:
     default = min(2, os.cpu_count() or 1)
     p.add_argument(
         "--workers",
-        type=positive,
+        type=WORKERS,
         default=default,
         help="runs (method x seed) side by side, one torch thread each "
         f"(default: {default}, one per core up to 2)",
@@ -262,71 +277,71 @@ def csv_list(s: str, kind: type = str) -> list:
     return [kind(x.strip()) for x in s.split(",") if x.strip()]
 
 
-def integer(s: str, low: int = -INT64_MAX - 1, high: int = INT64_MAX) -> int:
-    """An integer from `low` to `high` (by default what the pool's int64 columns hold)."""
-    try:
-        n = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {s!r}") from None
-    if not low <= n <= high:
-        raise argparse.ArgumentTypeError(f"must be from {low} to {high}, got {n}")
-    return n
+def _shown(x: float) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
-def non_negative_float(s: str) -> float:
-    """A finite float >= 0."""
-    v = finite(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {s}")
-    return v
+class Number:
+    """A numeric option's type: an int, or a finite float, from `low` (excluded when `above`)
+    to `high`; `span` says which in the option's help (see `document_bounds`)."""
+
+    def __init__(self, kind: type, low: float, high: float, above: bool = False) -> None:
+        self.kind, self.low, self.high, self.above = kind, low, high, above
+
+    @classmethod
+    def of_field(cls, name: str) -> Number:
+        """The bounds of RunConfig field `name` (its `ge` or `gt`, and its `le`)."""
+        checks = _FIELDS[name].metadata
+        low = checks.get("gt", checks.get("ge"))
+        return cls(_field_type(_HINTS[name]), low, checks["le"], above="gt" in checks)
+
+    @property
+    def span(self) -> str:
+        """The valid values in words, e.g. `1 to 10000` or `above 0, up to 3600`."""
+        if self.above:
+            return f"above {_shown(self.low)}, up to {_shown(self.high)}"
+        return f"{_shown(self.low)} to {_shown(self.high)}"
+
+    def __call__(self, s: str) -> float:
+        try:
+            x = self.kind(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {self.kind.__name__} value: {s!r}") from None
+        if isinstance(x, float) and not math.isfinite(x):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {s!r}")
+        if not (x > self.low if self.above else x >= self.low) or x > self.high:
+            low = f"{'>' if self.above else '>='} {_shown(self.low)}"
+            raise argparse.ArgumentTypeError(
+                f"must be {low} and <= {_shown(self.high)}, got {_shown(x)}"
+            )
+        return x
 
 
-def non_negative(s: str) -> int:
-    """An integer >= 0."""
-    n = integer(s)
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+class Numbers:
+    """Comma-separated numbers, each a `Number`."""
+
+    def __init__(self, number: Number) -> None:
+        self.number = number
+
+    def __call__(self, s: str) -> list:
+        return csv_list(s, self.number)
 
 
-def positive(s: str) -> int:
-    """An integer >= 1."""
-    n = integer(s)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
+def document_bounds(p: argparse.ArgumentParser) -> None:
+    """Say each numeric option's bounds at the end of its help."""
+    for action in p._actions:
+        number = getattr(action.type, "number", action.type)
+        if isinstance(number, Number) and action.help and number.span not in action.help:
+            each = "each " if number is not action.type else ""
+            action.help += f" ({each}{number.span})"
 
 
-def port(s: str) -> int:
-    """A TCP port, 1 to 65535."""
-    return integer(s, 1, 65535)
-
-
-def finite(s: str) -> float:
-    """A finite number (no nan, no inf)."""
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid float value: {s!r}") from None
-    if not math.isfinite(x):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {s!r}")
-    return x
-
-
-def seconds(s: str) -> float:
-    """A finite number of seconds >= 0 (0: no limit)."""
-    x = finite(s)
-    if x < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 seconds, got {s!r}")
-    return x
-
-
-def finite_share(s: str) -> float:
-    """A finite number from 0 to 1."""
-    x = finite(s)
-    if not 0.0 <= x <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be from 0 to 1, got {s!r}")
-    return x
+SEED = Number.of_field("seed")
+DAY = Number.of_field("days")  # a day of a run, as --days bounds them
+SHARE = Number(float, 0.0, 1.0)
+WORKERS = Number(int, 1, 256)
+ROBOTS = Number(int, 1, 1000)  # a fleet's robots, a work pool's deployments
+PORT = Number(int, 1, 65535)
 
 
 _MEMORY = re.compile(r"\s*\d+(\.\d+)?\s*([kmgt]i?b|b|bytes|%)\s*", re.IGNORECASE)
@@ -391,13 +406,51 @@ def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
     """Options of the commands that run several runs side by side."""
     p.add_argument(
         "--seeds",
-        type=lambda s: csv_list(s, integer),
+        type=Numbers(SEED),
         default=csv_list(seeds, int),
         help=f"comma-separated seeds (default: {seeds})",
     )
     p.add_argument("--force", action="store_true", help="redo days that already finished")
     add_workers(p)
     p.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
+
+
+# What Prefect refuses in a deployment's or a work pool's name.
+_BANNED = "/%&<>"
+
+
+def prefect_name(s: str) -> str:
+    """A deployment or work pool name: printable, not empty, none of Prefect's / % & < >."""
+    if not s.strip():
+        raise argparse.ArgumentTypeError("empty: give a name")
+    if escape_controls(s) != s:
+        raise argparse.ArgumentTypeError(
+            f"'{escape_controls(s)}' holds a control character: use printable characters"
+        )
+    banned = sorted(set(s) & set(_BANNED))
+    if banned:
+        raise argparse.ArgumentTypeError(
+            f"{s!r} holds {' '.join(banned)}: a Prefect name cannot hold any of {' '.join(_BANNED)}"
+        )
+    return s
+
+
+def port_taken(port: int) -> str | None:
+    """Why a Prefect server cannot listen on 127.0.0.1:`port` (another one does?), or None."""
+    import socket
+
+    with socket.socket() as sock:
+        # as uvicorn binds: only a socket listening there, not one closing, blocks it
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError as e:
+            return (
+                f"127.0.0.1:{port} is taken ({e.strerror or e}; another Prefect server?): give "
+                f"another --port, or set PREFECT_API_URL=http://127.0.0.1:{port}/api to use "
+                "the server there"
+            )
+    return None
 
 
 def check_dask_address(address: str, timeout_s: float = 3.0) -> str | None:

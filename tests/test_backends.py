@@ -76,7 +76,7 @@ def test_every_registry_checks_a_config_field():
         ("source", "rosbag:x.bag@0", "must be >= 1"),
         ("ood_gate", "always", "choose from familiarity, none"),
         ("device", "tpu", "choose from cpu, cuda"),
-        ("frames_per_day", 0, "frames_per_day must be >= 1, got 0"),
+        ("frames_per_day", 0, "frames_per_day must be >= 1 and <= 100000, got 0"),
         ("gate_threshold", 1.5, "must be >= 0.0 and <= 1.0"),
         ("teacher_error_rate", 0.9, "<= 0.8"),
         ("max_train_seconds", 0.0, "must be > 0.0"),

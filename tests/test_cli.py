@@ -62,8 +62,8 @@ def test_every_config_field_is_an_option_of_day(capsys):
     [
         (["day", "--day", "1", "--teacher", "gpt5"], "--teacher: unknown teacher 'gpt5'; choose"),
         (["backfill", "--image-features", "sift"], "choose from colour, student"),
-        (["demo", "--holdout-frames", "-1"], "--holdout-frames: holdout_frames must be >= 0"),
-        (["reproduce", "--audit-fraction", "2"], "audit_fraction must be >= 0.0 and <= 1.0"),
+        (["demo", "--holdout-frames", "-1"], "--holdout-frames: must be >= 0 and <= 10000, got -1"),
+        (["reproduce", "--audit-fraction", "2"], "--audit-fraction: must be >= 0 and <= 1, got 2"),
         (["serve", "--source", "s3://bucket"], "use world, folder:PATH"),
         (["backfill", "--source", "folder:/nonexistent/frames"], "does not exist"),
         (["pretrain", "--device", "tpu"], "choose from cpu, cuda"),

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from fixtures.faults import BAD_COMMAND_LINES, REPO, bad_argv, first_partition, truncate
 
-from flows.cli import main
+from flows.cli import build_parser, main
 
 # ---------------------------------------------------------------- the CLI: one line, exit 2
 
@@ -57,6 +57,204 @@ def test_a_key_in_the_base_url_is_refused_without_showing_it(
     assert "--teacher-base-url" in err and "OPENAI_API_KEY" in err and "***@127.0.0.1" in err
     assert userinfo.lstrip(":") not in err and "Zq8v3" not in err
     assert not (tmp_path / "store").exists()
+
+
+# ---------------------------------------------------------------- numbers and names (issue 32)
+
+# The least each command needs besides the option under test.
+_BASE = {
+    "fleet": ["--robots", "1"],
+    "day": ["--day", "1"],
+    "predict": ["x.png", "--run", "r", "--day", "1"],
+    "export": ["out", "--run", "r", "--day", "1"],
+    "sql": ["SELECT 1"],
+    "deploy": ["--pool", "p"],
+}
+# Option types that convert text to something other than a number.
+_NOT_NUMBERS = {"str", "Path", "csv_list", "memory_size", "method_list", "not_a_file"}
+_NOT_NUMBERS |= {"pool_url", "storage_root", "prefect_name"}
+
+
+def _numeric_options() -> list[tuple[str, str, object, object]]:
+    """(command, option, its Number, its action) for every numeric option of every subcommand."""
+    from flows.options import Numbers
+
+    sub = next(a for a in _PARSER._actions if a.dest == "command")
+    out = []
+    for command, p in sub.choices.items():
+        for a in p._actions:
+            if a.type is None or getattr(a.type, "__name__", "") in _NOT_NUMBERS:
+                continue
+            number = a.type.number if isinstance(a.type, Numbers) else a.type
+            out.append((command, a.option_strings[-1], number, a))
+    return out
+
+
+_PARSER = build_parser()  # parse_args leaves it as it is: one for every case
+NUMERIC = _numeric_options()
+
+
+def test_every_numeric_option_is_a_bounded_number_said_in_its_help() -> None:
+    from flows.options import Number
+
+    options = {(c, o) for c, o, _, _ in NUMERIC}
+    assert ("sql", "--timeout") in options and ("deploy", "--robots") in options
+    assert ("cluster-eval", "--teacher-error-scale") in options and (
+        "reproduce",
+        "--seeds",
+    ) in options
+    for command, option, number, action in NUMERIC:
+        assert isinstance(number, Number), (command, option, action.type)
+        assert number.high < 2**63 and number.span in action.help, (command, option)
+        default = action.default
+        for d in default if isinstance(default, list) else [default]:
+            assert d is None or number.low <= d <= number.high, (command, option)
+
+
+@pytest.mark.parametrize(
+    ("command", "option", "number"),
+    [(c, o, n) for c, o, n, _ in NUMERIC],
+    ids=[f"{c} {o}" for c, o, _, _ in NUMERIC],
+)
+def test_every_numeric_option_refuses_what_is_past_its_bounds(
+    command: str, option: str, number, capsys
+) -> None:
+    refused = ["inf", "-inf", "nan", "1e308", "-1e308", f"{number.high}1", str(number.high + 1)]
+    taken = [str(number.high)]
+    for value in ("0", "-1"):
+        low_ok = float(value) > number.low if number.above else float(value) >= number.low
+        (taken if low_ok else refused).append(value)
+    for value in refused:
+        with pytest.raises(SystemExit) as e:
+            _PARSER.parse_args([command, *_BASE.get(command, []), f"{option}={value}"])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1, (value, err)
+        assert f"argument {option}" in err, (value, err)
+    for value in taken:
+        _PARSER.parse_args([command, *_BASE.get(command, []), f"{option}={value}"])
+
+
+def _refused_before_prefect(argv: list[str], capsys, monkeypatch, *says: str) -> str:
+    """main(argv) exits 2 with one line holding each of `says`, no command started: the line."""
+    import flows.cli
+
+    def never(*a, **k):
+        raise AssertionError("the command started")
+
+    for name in ("cmd_backfill", "cmd_serve", "cmd_deploy", "cmd_day"):
+        monkeypatch.setattr(flows.cli, name, never)
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert all(s in err for s in says), err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["serve", "--name", ""], "empty"),
+        (["serve", "--name", "a/b"], "/"),
+        (["serve", "--name", "night\x1b[2J"], "control character"),
+        (["serve", "--name", "a%20b"], "%"),
+        (["deploy", "--pool", "a/b"], "/"),
+        (["deploy", "--pool", " "], "empty"),
+    ],
+)
+def test_a_deployment_or_pool_name_prefect_refuses_is_refused_first(
+    argv: list[str], says: str, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    option = "--name" if argv[0] == "serve" else "--pool"
+    argv = [*argv, "--storage", str(tmp_path)]
+    err = _refused_before_prefect(argv, capsys, monkeypatch, f"argument {option}", says)
+    assert "\x1b" not in err
+
+
+def test_a_prefect_name_takes_printable_names() -> None:
+    from flows.options import prefect_name
+
+    assert prefect_name("vlmvac-nightly") == "vlmvac-nightly"
+    assert prefect_name("robot café 2") == "robot café 2"
+
+
+@pytest.mark.parametrize("device", ["cuda", "mps"])
+def test_a_device_torch_does_not_see_is_refused_first(
+    device: str, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    argv = ["backfill", "--student", "yolov8n", "--device", device, "--storage", str(tmp_path)]
+    _refused_before_prefect(argv, capsys, monkeypatch, "argument --device")
+    assert not (tmp_path / "pool").exists()
+
+
+def test_a_device_torch_sees_is_taken(tmp_path: Path, monkeypatch) -> None:
+    import torch
+
+    from vlmvac.config import RunConfig
+    from vlmvac.pipeline.backends import local_problems
+
+    cfg = RunConfig(storage=tmp_path, student="yolov8n", device="cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert local_problems(cfg) == []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert local_problems(cfg)[0][0] == "device"
+
+
+def test_owl_weights_not_here_are_refused_first(tmp_path: Path, capsys, monkeypatch) -> None:
+    import huggingface_hub
+
+    empty = tmp_path / "owl"
+    empty.mkdir()
+    for argv, option in (
+        (["--grounder", "owlvit", "--grounder-model", str(tmp_path / "nope")], "--grounder-model"),
+        (["--grounder", "owlv2", "--grounder-model", str(empty)], "--grounder-model"),
+    ):
+        argv = ["backfill", *argv, "--storage", str(tmp_path / "store")]
+        _refused_before_prefect(argv, capsys, monkeypatch, f"argument {option}", "--grounder-model")
+    # the default hub id, not in the cache
+    monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache", lambda *a, **k: None)
+    argv = ["backfill", "--grounder", "owlvit", "--storage", str(tmp_path / "store")]
+    _refused_before_prefect(argv, capsys, monkeypatch, "argument --grounder:", "google/owlvit")
+    assert not (tmp_path / "store").exists()
+
+
+def test_owl_weights_in_a_folder_or_the_cache_are_taken(tmp_path: Path, monkeypatch) -> None:
+    import huggingface_hub
+
+    from vlmvac.teacher.owlvit import weights_problem
+
+    (tmp_path / "config.json").write_text("{}")
+    assert weights_problem(str(tmp_path)) == ""
+    cached = str(tmp_path / "config.json")
+    monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache", lambda *a, **k: cached)
+    assert weights_problem("google/owlvit-base-patch32") == ""
+
+
+def test_a_non_ascii_api_key_is_refused_first_unshown(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-\u201cZq8v3\u201d")
+    argv = ["backfill", "--teacher", "openai", "--storage", str(tmp_path)]
+    err = _refused_before_prefect(argv, capsys, monkeypatch, "OPENAI_API_KEY", "non-ASCII")
+    assert "Zq8v3" not in err
+
+
+def test_serve_on_a_port_another_server_holds_is_refused_first(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import socket
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        argv = ["serve", "--port", str(port), "--storage", str(tmp_path)]
+        _refused_before_prefect(argv, capsys, monkeypatch, "argument --port", str(port))
+    from flows.options import port_taken
+
+    assert port_taken(port) is None  # free again once the other server is gone
 
 
 # ---------------------------------------------------------------- report

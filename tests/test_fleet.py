@@ -257,8 +257,8 @@ def test_a_fleet_runs_on_an_existing_dask_scheduler(dask_cluster, tmp_path):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--robots", "0"], "argument --robots: must be >= 1, got 0"),
-        (["--robots", "2", "--workers", "0"], "argument --workers: must be >= 1, got 0"),
+        (["--robots", "0"], "argument --robots: must be >= 1 and <= 1000, got 0"),
+        (["--robots", "2", "--workers", "0"], "argument --workers: must be >= 1 and <= 256, got 0"),
         (["--robots", "2", "--dask-address", "localhost"], "is not a Dask scheduler address"),
         (["--robots", "2", "--dask-address", "tcp://127.0.0.1:1"], "no Dask scheduler answers"),
         (["--robots", "2", "--methods", "replya"], "unknown method(s) replya"),

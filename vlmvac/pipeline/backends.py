@@ -12,8 +12,9 @@ A backend answers for itself through its class, never through its name: a factor
 `builds(cls)` lets the class speak before one is built: a teacher's `default_grounder` (the
 grounder it pairs with when none is named) and `audit_share` (the share of confident frames
 asked only to score the student), a backend's `needs_truth` (it answers from the synthetic
-world's ground truth, so only on world frames) and `needs_key` (it calls the OpenAI-compatible
-endpoint, with the teacher's key); a student's `config_problem`; a source's `has_truth`.
+world's ground truth, so only on world frames), `needs_key` (it calls the OpenAI-compatible
+endpoint, with the teacher's key) and `local_problem` (files it needs, such as weights, missing
+here); a student's `config_problem` and `local_problem`; a source's `has_truth`.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ def _vlm_grounder(
     return VLMGrounder(vlm, ReplyCache(cfg.storage / "teacher_cache"), throttle)
 
 
+@builds(OwlViTGrounder)
 def _owl_grounder(cfg: RunConfig, **_: Any) -> Grounder:
     """OWL-ViT or OWLv2 (the weights say which) from `grounder_model`, a local path."""
     return OwlViTGrounder(model_path=cfg.grounder_model or DEFAULT_MODEL)
@@ -181,6 +183,15 @@ def truth_only(cfg: RunConfig) -> list[str]:
 def key_users(cfg: RunConfig) -> list[str]:
     """The fields of `cfg` naming a backend that calls the OpenAI-compatible endpoint."""
     return _with(cfg, "needs_key")
+
+
+def local_problems(cfg: RunConfig) -> list[tuple[str, str]]:
+    """(field, why) for each backend of `cfg` that this machine cannot run: weights not here, a
+    device torch does not see."""
+    grounder = cfg.grounder or default_grounder(cfg.teacher)
+    named = ((TEACHERS, cfg.teacher), (GROUNDERS, grounder), (STUDENTS, cfg.student))
+    checks = [reg.trait(name, "local_problem") for reg, name in named]
+    return [p for p in (check(cfg) for check in checks if check) if p]
 
 
 def check(cfg: RunConfig) -> RunConfig:

@@ -382,6 +382,14 @@ class YoloStudent:
         return None
 
     @classmethod
+    def local_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
+        """(field, why) when this machine has no `cfg.device` for torch, else None."""
+        if cfg.device == "cuda" and not torch.cuda.is_available():
+            why = "torch sees no CUDA GPU on this machine (torch.cuda.is_available() is False)"
+            return "device", f"{why}; use --device cpu"
+        return None
+
+    @classmethod
     def load(
         cls,
         path: str | Path,

@@ -2,22 +2,51 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from vlmvac.teacher.base import GrounderError
 from vlmvac.teacher.parse import NONE_ITEM, normalise_item
 from vlmvac.types import Frame, empty_boxes
 
+if TYPE_CHECKING:
+    from vlmvac.config import RunConfig
+
 DEFAULT_MODEL = "google/owlvit-base-patch32"
 
 
-def _missing(model_path: str, err: Exception) -> GrounderError:
-    return GrounderError(
+def _not_found(model_path: str, why: str) -> str:
+    return (
         f"OWL-ViT weights not found at {model_path!r} (looked in that folder and the local Hugging "
-        f"Face cache, offline: {type(err).__name__}). Download them once on a machine with "
+        f"Face cache, offline: {why}). Download them once on a machine with "
         f"internet, e.g. `huggingface-cli download {DEFAULT_MODEL} --local-dir owlvit` (or "
         "google/owlv2-base-patch16-ensemble), copy the folder here and pass it with "
         "--grounder-model PATH."
+    )
+
+
+def _missing(model_path: str, err: Exception) -> GrounderError:
+    return GrounderError(_not_found(model_path, type(err).__name__))
+
+
+def weights_problem(model_path: str) -> str:
+    """Why no weights are at `model_path` without a download ("" when a folder there, or the
+    local Hugging Face cache under that id, has the model's config.json)."""
+    folder = Path(model_path).expanduser()
+    if folder.is_dir():
+        return (
+            "" if (folder / "config.json").is_file() else _not_found(model_path, "no config.json")
+        )
+    try:
+        from huggingface_hub import try_to_load_from_cache
+
+        cached = try_to_load_from_cache(model_path, "config.json")
+    except Exception:  # not a hub id (a path that is not there), or no huggingface_hub
+        cached = None
+    return (
+        "" if isinstance(cached, str) else _not_found(model_path, "no such folder or cache entry")
     )
 
 
@@ -53,6 +82,12 @@ class OwlViTGrounder:
         except (OSError, ValueError) as e:
             raise _missing(self.model_path, e) from None
         self.model = model.to(device).eval()
+
+    @classmethod
+    def local_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
+        """(field, why) when the run's weights are not on this machine, else None."""
+        why = weights_problem(cfg.grounder_model or DEFAULT_MODEL)
+        return ("grounder_model" if cfg.grounder_model else "grounder", why) if why else None
 
     def __repr__(self) -> str:
         return f"OwlViTGrounder({self.model_path!r}, kind={self.kind!r}, device={self.device!r})"
