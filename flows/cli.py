@@ -56,13 +56,14 @@ from .options import (
     add_teacher_profile,
     add_workers,
     checked_config,
-    csv_list,
     document_bounds,
+    feature_list,
     field_help,
     memory_size,
     method_list,
     not_a_file,
     prefect_name,
+    weights_file,
 )
 from .terminal import add_verbosity, configure
 
@@ -224,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=SEED, default=0, help="seed (default: 0)")
     c.add_argument(
         "--features",
-        type=csv_list,
+        type=feature_list,
         default=["language", "student", "colour"],
         help="comma-separated: language (MiniLM over the teacher's answers), student (the "
         "student's backbone), colour (OpenCV colour/texture), resnet50 (needs --resnet50-weights) "
@@ -232,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--resnet50-weights",
-        type=Path,
+        type=weights_file,
         default=None,
         help="a torchvision ResNet50 weights file (needs torchvision)",
     )
@@ -244,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_storage(c)
     add_teacher_profile(c)
-    c.set_defaults(func=cmd_cluster_eval)
+    c.set_defaults(func=cmd_cluster_eval, parser=c)
 
     pr = sub.add_parser(
         "predict", help="run a day's student on an image or a folder; print boxes, draw PNGs"

@@ -193,6 +193,8 @@ def cmd_cluster_eval(args: argparse.Namespace) -> int:
     from vlmvac.analysis.cluster_eval import run_cluster_eval, store_cluster_eval
     from vlmvac.pool import format_result
 
+    if "resnet50" in args.features and args.resnet50_weights is None:
+        args.parser.error("argument --features: resnet50 needs --resnet50-weights FILE")
     # drawings go beside the pool locally, to ./report for object storage
     local = Path("report") if is_remote(args.storage) else args.storage / "report"
     mosaics = local / f"clusters-s{args.seed}"

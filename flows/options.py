@@ -364,6 +364,30 @@ def not_a_file(s: str) -> Path:
     return path
 
 
+def feature_list(s: str) -> list[str]:
+    """cluster-eval's --features: comma-separated names it knows."""
+    from vlmvac.analysis.cluster_eval import LANGUAGE_FEATURES
+
+    known = (*LANGUAGE_FEATURES, "student", "colour", "resnet50")
+    names = csv_list(s)
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown feature(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(known)}"
+        )
+    return names
+
+
+def weights_file(s: str) -> Path:
+    """A weights file that is there (nothing is downloaded)."""
+    path = Path(s).expanduser()
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(
+            f"no file {s} (a weights file here; nothing is downloaded)"
+        )
+    return path
+
+
 def storage_root(s: str) -> StoragePath:
     """A storage root: a folder, file://PATH or PROTOCOL://... whose fsspec driver is installed."""
     if not s.strip():

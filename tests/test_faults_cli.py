@@ -72,7 +72,7 @@ _BASE = {
 }
 # Option types that convert text to something other than a number.
 _NOT_NUMBERS = {"str", "Path", "csv_list", "memory_size", "method_list", "not_a_file"}
-_NOT_NUMBERS |= {"pool_url", "storage_root", "prefect_name"}
+_NOT_NUMBERS |= {"pool_url", "storage_root", "prefect_name", "feature_list", "weights_file"}
 
 
 def _numeric_options() -> list[tuple[str, str, object, object]]:
