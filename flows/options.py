@@ -146,7 +146,8 @@ def checked_config(args: argparse.Namespace) -> None:
             "--teacher-api-key-secret, or --teacher-base-url for a local server"
         )
     key = os.environ.get("OPENAI_API_KEY")
-    if key and _backends().key_users(cfg):
+    embedder_keyed = _backends().EMBEDDERS.trait(cfg.embedder, "needs_key", False)
+    if key and (_backends().key_users(cfg) or embedder_keyed):
         try:
             ascii_key(key, "OPENAI_API_KEY")
         except ValueError as e:

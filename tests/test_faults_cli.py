@@ -233,11 +233,25 @@ def test_owl_weights_in_a_folder_or_the_cache_are_taken(tmp_path: Path, monkeypa
     assert weights_problem("google/owlvit-base-patch32") == ""
 
 
-def test_a_non_ascii_api_key_is_refused_first_unshown(tmp_path: Path, capsys, monkeypatch) -> None:
+@pytest.mark.parametrize(
+    "extra", [["--teacher", "openai"], ["--embedder", "openai"]], ids=["teacher", "embedder"]
+)
+def test_a_non_ascii_api_key_is_refused_first_unshown(
+    extra: list[str], tmp_path: Path, capsys, monkeypatch
+) -> None:
     monkeypatch.setenv("OPENAI_API_KEY", "sk-\u201cZq8v3\u201d")
-    argv = ["backfill", "--teacher", "openai", "--storage", str(tmp_path)]
+    argv = ["backfill", *extra, "--storage", str(tmp_path)]
     err = _refused_before_prefect(argv, capsys, monkeypatch, "OPENAI_API_KEY", "non-ASCII")
     assert "Zq8v3" not in err
+
+
+def test_a_non_ascii_api_key_no_backend_sends_is_left_alone(tmp_path: Path, monkeypatch) -> None:
+    from flows.options import checked_config
+
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-\u201cZq8v3\u201d")
+    args = build_parser().parse_args(["backfill", "--storage", str(tmp_path)])
+    checked_config(args)  # the simulated teacher and MiniLM never send it
+    assert args.config.teacher == "simulated"
 
 
 def test_serve_on_a_port_another_server_holds_is_refused_first(

@@ -143,6 +143,7 @@ class OpenAIEmbedder:
     """
 
     name = "openai"
+    needs_key = True  # OPENAI_API_KEY, as the openai teacher's
 
     def __init__(
         self,
