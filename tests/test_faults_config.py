@@ -95,6 +95,15 @@ def test_http_urls_are_taken(url: str) -> None:
     assert url_problem(url) == ""
 
 
+@pytest.mark.parametrize("name", ["My_Key", "openai key", "a/b", "key\x1b[2J"])
+def test_a_secret_block_name_prefect_refuses_is_refused(name: str, tmp_path) -> None:
+    with pytest.raises(ConfigError, match="lowercase") as e:
+        RunConfig(storage=tmp_path, teacher_api_key_secret=name)
+    assert e.value.field == "teacher_api_key_secret" and "\x1b" not in str(e.value)
+    for ok in ("openai-key-2", ""):  # "": no Secret block, as unset
+        assert RunConfig(storage=tmp_path, teacher_api_key_secret=ok).teacher_api_key_secret == ok
+
+
 def test_an_empty_storage_variable_means_the_default(monkeypatch) -> None:
     monkeypatch.setenv("VLMVAC_STORAGE", "")
     assert str(default_storage()) == "storage"

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 from urllib.parse import urlsplit
 
+from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location
 
 PAPER_METHODS = ("replay", "naive", "cumulative")
@@ -26,6 +27,7 @@ WORLDS = ("paper", "large")
 DEVICES = ("cpu", "cuda")
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # safe as one directory name
+SECRET_NAME_RE = re.compile(r"[a-z0-9-]*")  # what Prefect takes as a block's name ("": none)
 # The pool stores integers as int64 (vlmvac.pool.schema).
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Ceilings of the numeric fields, past any real run, each said in its option's --help.
@@ -372,6 +374,13 @@ class RunConfig:
                 check_run_id(getattr(self, name))
             except ValueError as e:
                 raise ConfigError(name, str(e).replace("run_id", name)) from None
+        secret = self.teacher_api_key_secret
+        if secret is not None and not SECRET_NAME_RE.fullmatch(secret):
+            raise ConfigError(
+                "teacher_api_key_secret",
+                f"bad Secret block name '{escape_controls(secret)}': Prefect's block names hold "
+                "lowercase letters, digits and '-' only",
+            )
 
     def result_changes(self, stored: dict) -> list[str]:
         """The fields that change results whose value differs from the stored config `stored`."""
