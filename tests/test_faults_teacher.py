@@ -404,7 +404,7 @@ def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path,
     cache = ReplyCache(tmp_path / "cache")
     caplog.set_level(logging.WARNING, "vlmvac.teacher.vlm_ground")
     with OpenAIStub(default=Reply(GOOD), ground_default=Reply(AMBIGUOUS)) as stub:
-        vlm = OpenAIVLM("qwen2-vl-7b", base_url=stub.base_url, timeout_s=5.0)
+        vlm = OpenAIVLM("llava-1.6-7b", base_url=stub.base_url, timeout_s=5.0)  # no family
 
         def day(run: str, box_format: str = "auto") -> list:
             g = VLMGrounder(vlm, cache, box_format=box_format, run=run)
@@ -420,7 +420,7 @@ def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path,
         [told] = _ambiguity_warnings(caplog)
         assert (
             "--grounder-box-format" in told
-            and "qwen2-vl-7b" in told
+            and "llava-1.6-7b" in told
             and "pixels and 0-1000" in told
         )
         assert len(told.splitlines()) == 1 and "qwen2.5-vl" in told and "gemini" in told
@@ -442,7 +442,9 @@ def test_a_day_of_ambiguous_box_answers_finishes_with_them_ungrounded(
 
     caplog.set_level(logging.WARNING, "vlmvac.teacher.vlm_ground")
     with OpenAIStub(default=Reply(GOOD), ground_default=Reply(AMBIGUOUS)) as stub:
-        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", run_id="ambiguous")
+        cfg = teacher_cfg(
+            tmp_path, stub.base_url, grounder="vlm", run_id="ambiguous", teacher_model="llava:13b"
+        )
         assert cfg.grounder_box_format == "auto"
         row = Day.run(cfg, 1)
     assert day_done(cfg, 1) and row["failed"] == 0

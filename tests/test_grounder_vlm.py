@@ -572,3 +572,29 @@ def test_the_vlm_grounder_without_a_key_or_endpoint_is_refused(tmp_path, capsys,
         main(["backfill", "--grounder", "vlm", "--storage", str(tmp_path / "s")])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "argument --grounder: vlm needs a key" in err, err
+
+
+@pytest.mark.parametrize(
+    ("model", "fmt"),
+    [
+        ("Qwen/Qwen2.5-VL-7B-Instruct", "qwen2.5-vl"),
+        ("qwen2.5vl:7b", "qwen2.5-vl"),
+        ("qwen2_5_vl", "qwen2.5-vl"),
+        ("Qwen/Qwen2-VL-7B-Instruct", "qwen2-vl"),
+        ("gemini-2.0-flash", "gemini"),
+        ("microsoft/Florence-2-large", "florence-2"),
+        ("gpt-4o-mini", "gpt-4o"),
+        ("llava:13b", "auto"),
+        ("Qwen/Qwen3-VL-8B-Instruct", "auto"),
+    ],
+)
+def test_under_auto_a_models_name_declares_its_familys_format(model: str, fmt: str) -> None:
+    """The name the user gave the model declares its family; any other model stays on auto."""
+
+    class Named:
+        pass
+
+    vlm = Named()
+    vlm.model = model
+    assert VLMGrounder(vlm).box_format == fmt
+    assert VLMGrounder(vlm, box_format="pixels").box_format == "pixels"  # declared wins

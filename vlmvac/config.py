@@ -233,9 +233,10 @@ class RunConfig:
         "auto",
         "how the VLM grounder reads the numbers of a box (docs/real-teachers.md): pixels (of the "
         "frame sent), 0-1000, 0-1, resized (pixels of the model's resized input), a model "
-        "family's own (qwen2-vl, qwen2.5-vl, gemini, florence-2, gpt-4o), or auto: only what the "
-        "answer settles itself; an answer that reads as different boxes in pixels and 0-1000 "
-        "gets no box (no_box) and the run one warning",
+        "family's own (qwen2-vl, qwen2.5-vl, gemini, florence-2, gpt-4o), or auto: the family "
+        "--teacher-model's name names, else only what the answer settles itself (an answer "
+        "that reads as different boxes in pixels and 0-1000 gets no box, no_box, and the run "
+        "one warning)",
         choices=GROUNDER_BOX_FORMATS,
     )
     grounding_threshold: float = _opt(

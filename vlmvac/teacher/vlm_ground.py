@@ -89,6 +89,28 @@ BOX_FORMATS: dict[str, BoxFormat] = {
     ),
 }
 
+# Under auto, a model whose name names its family writes that family's boxes: a declaration (by
+# the name the user gave), not a guess from the numbers. Matched on the lowercased name without
+# separators, first match wins (Qwen2.5-VL before Qwen2-VL). Qwen3-VL and others are not here:
+# their answers are read as auto reads any answer.
+FAMILY_NAMES: tuple[tuple[str, str], ...] = (
+    ("qwen2.5vl", "qwen2.5-vl"),
+    ("qwen25vl", "qwen2.5-vl"),
+    ("qwen2vl", "qwen2-vl"),
+    ("gemini", "gemini"),
+    ("florence2", "florence-2"),
+    ("gpt4o", "gpt-4o"),
+    ("gpt4.1", "gpt-4o"),
+)
+
+
+def family_format(model: str) -> str | None:
+    """The BOX_FORMATS preset a model's name declares (e.g. `Qwen/Qwen2.5-VL-7B-Instruct`,
+    `qwen2.5vl:7b`, `gpt-4o-mini`), or None."""
+    key = re.sub(r"[^a-z0-9.]", "", str(model).lower())
+    return next((fmt for name, fmt in FAMILY_NAMES if name in key), None)
+
+
 # Qwen2.5-VL-*-Instruct's preprocessor_config.json (vLLM and transformers read it): patches of
 # 14 merged 2 x 2, and the area bounds of its smart_resize.
 QWEN_FACTOR = 28
@@ -360,6 +382,8 @@ class VLMGrounder:
         self.throttle = throttle
         self.max_boxes = int(max_boxes)
         self.box_format = box_format
+        if box_format == "auto":  # the model's own name may declare its family's format
+            self.box_format = family_format(getattr(vlm, "model", "")) or "auto"
         self.run = run or f"grounder-{id(self)}"  # whom the ambiguity warning is given once
 
     def __repr__(self) -> str:
