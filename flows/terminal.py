@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
 from collections import Counter
 from collections.abc import Iterator
@@ -109,7 +110,9 @@ def rich_wanted(fmt: str) -> bool:
 
 
 def print_rich_table(header: list[str], rows: list[list], title: str = "") -> None:
-    """One rich table on stdout; numbers right-aligned, as the plain tables print them."""
+    """Rich tables on stdout, numbers right-aligned as the plain tables print them; never wider
+    than the terminal: headers wrap between words, and columns that still do not fit go on in
+    another table below, each beginning with the first column (the row's name)."""
     # deferred: rich and the report's formatting take ~1 s, and only tables on a terminal use them
     from rich.console import Console
     from rich.table import Table
@@ -117,11 +120,66 @@ def print_rich_table(header: list[str], rows: list[list], title: str = "") -> No
 
     from vlmvac.analysis.report import _fmt
 
-    t = Table(title=title or None, title_justify="left", header_style="bold")
-    for i, h in enumerate(header):
-        numeric = rows and all(isinstance(r[i], (int, float)) or r[i] is None for r in rows)
-        # the first column names the row (method, run): never wrapped
-        t.add_column(Text(_fmt(h)), justify="right" if numeric else "left", no_wrap=i == 0)
-    for r in rows:
-        t.add_row(*(Text(_fmt(c)) for c in r))  # Text: a value's [red] is not markup
-    Console().print(t)
+    console = Console()
+    heads = [_fmt(h) for h in header]
+    cells = [[_fmt(c) for c in r] for r in rows]
+    # a column is as wide as its longest cell (a value is never cut or wrapped) and its header,
+    # or, when the table would not fit so, the longest word of its header
+    longest = [max([len(r[i]) for r in cells] + [1]) for i in range(len(heads))]
+    widths = [max(n, len(h)) for n, h in zip(longest, heads)]
+    if _EDGE + sum(w + _PER_COLUMN for w in widths) > console.width:
+        words = [header_words(h) for h in heads]
+        widths = [max([n] + [len(w) for w in ws]) for n, ws in zip(longest, words)]
+        heads = [wrap_words(ws, w) for ws, w in zip(words, widths)]
+    for n, group in enumerate(column_groups(widths, console.width)):
+        part = title if n == 0 else f"{title} (continued)" if title else ""
+        t = Table(title=part or None, title_justify="left", header_style="bold")
+        for i in group:
+            numeric = rows and all(isinstance(r[i], (int, float)) or r[i] is None for r in rows)
+            t.add_column(Text(heads[i]), justify="right" if numeric else "left", width=widths[i])
+        for r in cells:
+            t.add_row(*(Text(r[i]) for i in group))  # Text: a value's [red] is not markup
+        console.print(t)
+
+
+# A header breaks between words and after the hyphen of two words ("paper-metric"), never
+# inside a word or a range ("d4-9", "+-std").
+_AFTER_HYPHEN = re.compile(r"(?<=[A-Za-z]{2}-)(?=[A-Za-z]{2})")
+
+
+def header_words(header: str) -> list[str]:
+    """The pieces a header may break into, in order ("paper-" ends with its hyphen)."""
+    return [w for word in header.split() for w in _AFTER_HYPHEN.split(word)]
+
+
+def wrap_words(words: list[str], width: int) -> str:
+    """`words` in lines of at most `width` characters (a longer word alone on its line)."""
+    lines: list[str] = []
+    for w in words:
+        joined = lines[-1] + ("" if lines[-1].endswith("-") else " ") + w if lines else ""
+        if lines and len(joined) <= width:
+            lines[-1] = joined
+        else:
+            lines.append(w)
+    return "\n".join(lines)
+
+
+# What a rich table's box draws besides its cells: a rule and a space either side of each column.
+_EDGE, _PER_COLUMN = 1, 3
+
+
+def column_groups(widths: list[int], width: int) -> list[list[int]]:
+    """The columns (indices into `widths`) of each table needed to fit `width` characters: as
+    many as fit in each, in order, every table beginning with column 0."""
+    if len(widths) < 2:
+        return [list(range(len(widths)))]
+    groups: list[list[int]] = []
+    used = 0
+    for i in range(1, len(widths)):
+        need = widths[i] + _PER_COLUMN
+        if not groups or (used + need > width and len(groups[-1]) > 1):
+            groups.append([0])
+            used = _EDGE + widths[0] + _PER_COLUMN
+        groups[-1].append(i)
+        used += need
+    return groups

@@ -159,3 +159,33 @@ def test_the_first_run_shows_its_pretraining_and_no_library_bars(tmp_path):
     assert "pretraining the builtin student's base" in out
     assert out.index("pretraining the builtin student's base") < out.index("run-days")
     assert "Loading weights" not in out
+
+
+@pytest.mark.parametrize("columns", [160, 120, 80])
+def test_rich_tables_fit_the_terminal_and_never_cut_a_header_or_a_value(
+    columns: int, tmp_path, capsys, monkeypatch
+):
+    from flows.terminal import header_words, print_rich_table
+    from vlmvac.analysis import report
+
+    root = make_report_pool(tmp_path / "pool")
+    rows = report.load_metrics(root)
+    monkeypatch.setenv("COLUMNS", str(columns))
+    tables = [
+        report.table_one_rows(report.build_table(root, rows)),
+        (report.PER_DAY_HEADER, report.per_day_rows(rows)),
+    ]
+    stacked = []
+    for header, body in tables:
+        print_rich_table(header, body, "Table I")
+        out = capsys.readouterr().out
+        lines = out.splitlines()
+        assert max(len(line) for line in lines) <= columns and "…" not in out, out
+        cells = [c.strip() for line in lines for c in line.replace("┃", "│").split("│")]
+        words = {w for c in cells for w in c.split()}
+        for w in (w for h in header for w in h.split()):  # whole, or broken after its hyphen
+            assert w in words or set(header_words(w)) <= words, (w, out)
+        for r in body:
+            assert {report._fmt(c) for c in r} <= set(cells), (r, out)  # every value whole
+        stacked.append("Table I (continued)" in out)
+    assert stacked == [columns < 160, columns < 120]  # Table I fits 160 columns, per day 120
