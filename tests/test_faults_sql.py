@@ -187,3 +187,25 @@ def test_sql_ctrl_c_stops_a_runaway_query(storage: Path) -> None:
             proc.kill()
     assert proc.returncode == 1, (out, err)
     assert b"interrupted (Ctrl-C)" in err and b"Traceback" not in err
+
+
+def test_sql_reads_no_file_of_duckdbs_default_temp_dir(
+    storage: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import duckdb
+
+    work = tmp_path / "work"
+    (work / ".tmp").mkdir(parents=True)
+    (work / ".tmp" / "secret.csv").write_text("a,b\n1,2\n")
+    monkeypatch.chdir(work)  # DuckDB's default temp_directory is .tmp of the current directory
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr("tempfile.tempdir", str(scratch))
+    for path in (".tmp/secret.csv", str(work / ".tmp" / "secret.csv")):
+        with pytest.raises(duckdb.PermissionException, match="disabled by configuration"):
+            query_readonly(storage, f"SELECT * FROM read_csv('{path}')")
+    [(temp,)] = query_readonly(storage, "SELECT current_setting('temp_directory')").rows
+    assert Path(temp).parent == scratch and not list(scratch.iterdir())  # its own, then removed
+    # and a query larger than the memory limit still spills there
+    big = "SELECT count(DISTINCT (i * 7919) % 2000003) FROM range(3000000) t(i)"
+    assert query_readonly(storage, big, memory_limit="30MB").rows == [(2000003,)]

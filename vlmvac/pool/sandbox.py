@@ -6,8 +6,10 @@ import contextlib
 import os
 import re
 import select
+import shutil
 import signal
 import socket
+import tempfile
 import threading
 import time
 
@@ -258,7 +260,9 @@ def query_readonly(
     named tables' files are listed. Local files are read by DuckDB with file access limited to
     the pool directory; object storage is read through Arrow datasets over pyarrow's native
     client, with DuckDB's own file access off (no DuckDB extension either way). `memory_limit`
-    and the configuration are locked. Ctrl-C or `timeout_s` stop it with QueryStopped; a damaged
+    and the configuration are locked. DuckDB's spill files go to a private folder of the system
+    temp dir, made for the query and removed after it (DuckDB's own default, `.tmp` of the current
+    directory, is readable by any query, whatever `allowed_directories` says). Ctrl-C or `timeout_s` stop it with QueryStopped; a damaged
     partition file it reads raises DamagedPartitionError naming the file.
     """
     query = check_readonly(sql)
@@ -272,6 +276,7 @@ def query_readonly(
         root = arrow.check_remote(root)
     else:
         root = check_storage(root)
+    scratch = tempfile.mkdtemp(prefix="vlmvac-sql-")
     con = duckdb.connect(":memory:")
     damaged: dict[str, DamagedPartitionError] = {}
     datasets: dict = {}
@@ -282,6 +287,7 @@ def query_readonly(
                     pool_dir = sql_path(root / "pool") + os.sep
                     con.execute(f"SET allowed_directories=[{sql_literal(pool_dir)}]")
                 con.execute(f"SET memory_limit={sql_literal(memory_limit)}")
+                con.execute(f"SET temp_directory={sql_literal(scratch)}")
                 con.execute("SET autoinstall_known_extensions=false")
                 con.execute("SET autoload_known_extensions=false")
                 con.execute("SET enable_external_access=false")
@@ -309,6 +315,7 @@ def query_readonly(
                 raise
     finally:
         con.close()
+        shutil.rmtree(scratch, ignore_errors=True)
     if limit is not None and len(rows) > limit:
         return QueryResult(columns, rows[:limit], True)
     return QueryResult(columns, rows, False)
