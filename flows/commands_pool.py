@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vlmvac.storage import is_remote
+from vlmvac.storage import StoragePath, is_remote
 
 from .terminal import rich_wanted
 
@@ -81,15 +81,47 @@ def cmd_report(args: argparse.Namespace) -> int:
     from vlmvac.printable import escape_controls
 
     try:
-        print_report(args.storage, not args.no_plots)
+        storage = _reported(args.storage)
+        if storage is None:
+            return 1
+        print_report(storage, not args.no_plots)
         if args.html:
             from vlmvac.analysis.html import write_html
 
-            print(f"HTML report: {write_html(args.storage, args.html)}")
+            print(f"HTML report: {write_html(storage, args.html)}")
     except (StorageError, DamagedPartitionError) as e:
         print(f"vlmvac report: {escape_controls(str(e))}", file=sys.stderr)
         return 2
     return 0
+
+
+def _reported(storage: StoragePath) -> StoragePath | None:
+    """The storage to report: `storage`, or the one folder in it that `demo` or `reproduce`
+    wrote runs to (said on stderr); None, with one line on stderr, when there is nothing."""
+    from vlmvac.analysis import report
+    from vlmvac.pool import StorageError, check_storage
+    from vlmvac.printable import escape_controls
+
+    storage = check_storage(storage)
+    if report.load_metrics(storage):
+        return storage
+    inner = report.protocol_folders(storage)
+    if len(inner) > 1:
+        raise StorageError(
+            f"storage {storage} holds no runs of its own but {len(inner)} folders of runs: "
+            f"{', '.join(map(str, inner))}; give one as --storage"
+        )
+    if inner:
+        command = inner[0].name.split("-", 1)[0]
+        said = (
+            f"{storage} holds no runs of its own; reporting {inner[0]}, where `vlmvac {command} "
+            f"--storage {storage}` wrote them"
+        )
+        print(f"vlmvac report: {escape_controls(said)}", file=sys.stderr)
+        return inner[0]
+    said = f"no daily_metrics under {storage}: nothing to report; run `vlmvac backfill` first"
+    print(f"vlmvac report: {escape_controls(said)}", file=sys.stderr)
+    return None
 
 
 def cmd_sql(args: argparse.Namespace) -> int:

@@ -176,6 +176,33 @@ def test_a_damaged_partition_is_refused_before_prefect_and_report_says_it_in_one
     assert len(err.splitlines()) == 1 and str(bad) in err and "Traceback" not in err, err
 
 
+def test_report_reads_the_one_folder_demo_or_reproduce_wrote_and_an_empty_one_exits_1(
+    tmp_path: Path, capsys
+) -> None:
+    from report_pool import make_report_pool
+
+    top = tmp_path / "store"
+    make_report_pool(top / "demo")
+    (top / "base").mkdir()  # the shared pretrained base: no runs
+    assert main(["report", "--storage", str(top), "--no-plots"]) == 0
+    cap = capsys.readouterr()
+    assert "Table I" in cap.out and "replay" in cap.out, cap.out
+    assert len(cap.err.strip().splitlines()) == 1 and str(top / "demo") in cap.err, cap.err
+    assert "vlmvac demo --storage" in cap.err
+    make_report_pool(top / "reproduce-large")
+    page = tmp_path / "page.html"
+    assert main(["report", "--storage", str(top), "--no-plots", "--html", str(page)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--storage" in err, err
+    assert str(top / "demo") in err and str(top / "reproduce-large") in err and not page.exists()
+    empty = tmp_path / "empty"
+    (empty / "demo").mkdir(parents=True)
+    assert main(["report", "--storage", str(empty), "--html", str(page)]) == 1
+    cap = capsys.readouterr()
+    assert cap.out == "" and len(cap.err.strip().splitlines()) == 1, cap
+    assert "no daily_metrics" in cap.err and str(empty) in cap.err and not page.exists()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "argv",

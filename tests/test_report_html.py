@@ -138,8 +138,9 @@ def test_cli_writes_the_page_and_an_empty_storage_says_so(tmp_path, capsys):
     out = tmp_path / "out" / "report.html"
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main(["report", "--storage", str(empty), "--html", str(out)]) == 0
-    assert "no daily_metrics" in out.read_text() and str(out) in capsys.readouterr().out
+    assert main(["report", "--storage", str(empty), "--html", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "no daily_metrics" in err and len(err.splitlines()) == 1 and not out.exists()
     # a storage that does not exist is a typo: one line, exit 2, no page
     assert main(["report", "--storage", str(tmp_path / "none"), "--html", str(out)]) == 2
     root = make_report_pool(tmp_path / "pool")

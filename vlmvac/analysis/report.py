@@ -26,6 +26,25 @@ def load_metrics(storage: StoragePath | str) -> list[dict]:
     return sorted(rows, key=lambda r: (r["method"], r["seed"], r["day"]))
 
 
+# The folders `vlmvac demo` and `vlmvac reproduce` write their runs to under --storage (with
+# `-WORLD` past the paper's world), beside the pretrained base.
+PROTOCOLS = ("demo", "reproduce")
+
+
+def protocol_folders(storage: StoragePath | str) -> list[StoragePath]:
+    """The folders of `storage` that `demo` or `reproduce` wrote runs to, in name order (none on
+    object storage: only a local storage is listed)."""
+    root = location(storage)
+    if isinstance(root, RemotePath) or not root.is_dir():
+        return []
+    found = []
+    for child in sorted(root.iterdir()):
+        named = child.name.split("-", 1)[0] in PROTOCOLS
+        if named and (child / "pool" / "daily_metrics").is_dir() and load_metrics(child):
+            found.append(child)
+    return found
+
+
 def load_holdout(storage: StoragePath | str) -> list[dict]:
     """Every `holdout_metrics` row: each night's student scored on every room seen so far."""
     from vlmvac.pool import Pool
