@@ -253,6 +253,117 @@ def test_a_full_disk_at_run_time_is_one_line_naming_the_storage(
     assert len(err.splitlines()) == 1 and "no space left" in err and str(tmp_path) in err, err
 
 
+def _disk_fills_at(n: int, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """From the n-th fsync on, the disk is full (ENOSPC, as a full disk reports a write's blocks
+    at fsync); the calls so far."""
+    import errno
+
+    calls: list[int] = []
+
+    def fsync(fd: int) -> None:
+        calls.append(fd)
+        if len(calls) >= n:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    return calls
+
+
+def _one_line_full(capsys, *names: object) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "no space left" in err and all(str(n) in err for n in names), err
+    return err
+
+
+def test_a_full_disk_in_export_is_one_line_exit_1_and_leaves_no_part_of_the_dataset(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import numpy as np
+
+    import vlmvac.tools.export as export
+    from vlmvac.types import SUCK, Label, full_frame_box
+
+    images = [np.full((32, 48, 3), 40 * i, np.uint8) for i in range(4)]
+    label = Label("crumbs", "suck", 1, "gray carpet", full_frame_box(32, 48), np.array([SUCK]))
+    ids = [f"f{i}" for i in range(4)]
+    monkeypatch.setattr(export, "buffer_training_set", lambda *a: (ids, images, [label] * 4))
+    out, kept = tmp_path / "yolo", tmp_path / "kept"
+    (kept / "images" / "train").mkdir(parents=True)
+    (kept / "notes.txt").write_text("mine")
+    argv = ["export", str(out), "--run", "replay-s0", "--day", "1", "--storage", str(tmp_path)]
+    with monkeypatch.context() as m:
+        _disk_fills_at(5, m)  # the third image's PNG
+        assert main(argv) == 1
+        _one_line_full(capsys, out)
+        assert not out.exists()  # no file of it: a dataset missing images would train on part
+        argv[1] = str(kept)
+        assert main(argv) == 1
+        _one_line_full(capsys, kept)
+        assert sorted(p.name for p in kept.rglob("*")) == ["images", "notes.txt", "train"]
+    assert main(argv) == 0 and len(list(kept.rglob("*.png"))) == 4
+
+
+def test_a_full_disk_in_predict_is_one_line_exit_1_and_no_png_is_half_written(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    from types import SimpleNamespace
+
+    import numpy as np
+    from fixtures.faults import png
+
+    import vlmvac.pipeline.runs
+    import vlmvac.student
+    from vlmvac.types import Detections
+
+    one = Detections(np.array([[1.0, 1.0, 8.0, 8.0]], np.float32), np.array([0.7]), np.array([0]))
+    student = SimpleNamespace(predict=lambda images: [one] * len(images))
+    monkeypatch.setattr(
+        vlmvac.pipeline.runs, "run_config", lambda *a: SimpleNamespace(gate_threshold=0.9)
+    )
+    monkeypatch.setattr(vlmvac.student, "load_student", lambda *a: student)
+    frames, out = tmp_path / "frames", tmp_path / "drawn"
+    for i in range(16):
+        png(frames / f"{i:02d}.png", 10 * i, (24, 32))
+    _disk_fills_at(2, monkeypatch)  # the second PNG
+    argv = ["predict", str(frames), "--run", "replay-s0", "--day", "1", "--out", str(out)]
+    assert main([*argv, "--storage", str(tmp_path)]) == 1
+    cap = capsys.readouterr()
+    assert "drawn to" not in cap.out and cap.out.count("box(es)") == 1, cap.out
+    err = cap.err.strip()
+    assert len(err.splitlines()) == 1 and "no space left" in err and str(out / "01.png") in err
+    assert [p.name for p in out.iterdir()] == ["00.png"]  # whole; the rest never begun
+
+
+def test_a_full_disk_in_pretrain_is_one_line_exit_1_and_leaves_no_partial_base(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import vlmvac.student.pretrain as pretrain
+
+    cost = {"seconds": 1.0, "energy_j": 2.0, "energy_source": "estimate"}
+    monkeypatch.setattr(pretrain, "pretrain", lambda spec, progress=False: {"cost": cost})
+
+    def half(obj, path) -> None:
+        Path(path).write_bytes(b"PK\3\4 half")  # torch writes some, then fails
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 64 vs 0")
+
+    storage = tmp_path / "store"
+    argv = ["pretrain", "--storage", str(storage)]
+    base = storage / "base"
+    with monkeypatch.context() as m:
+        m.setattr(pretrain.torch, "save", half)
+        assert main(argv) == 1
+    _one_line_full(capsys, base)
+    assert not [p.name for p in base.iterdir() if not p.name.endswith(".lock")]
+    with monkeypatch.context() as m:  # the weights are written, the cost file beside them not
+        _disk_fills_at(1, m)
+        assert main(argv) == 1
+    _one_line_full(capsys, base)
+    assert not [p.name for p in base.iterdir() if not p.name.endswith(".lock")]
+    assert main(argv) == 0  # room again: built whole
+    assert {p.suffix for p in base.iterdir()} == {".pt", ".json", ".lock"}
+
+
 def test_prefect_logs_keep_the_new_clear_errors_without_tracebacks() -> None:
     import logging
 

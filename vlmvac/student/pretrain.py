@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlmvac.storage import RemotePath, StoragePath, location
+from vlmvac.storage import RemotePath, StoragePath, location, space_checked, write_bytes
 from vlmvac.student.model import STRIDE
 
 # Bump when the pretraining recipe changes: it is part of the cache key. 2: the category head's
@@ -196,10 +196,17 @@ def _ensure_remote_base(
     local_dir.mkdir(parents=True, exist_ok=True)
     if remote.is_file():
         tmp = local.with_name(f"{local.stem}.{os.getpid()}-{threading.get_ident()}.partial")
-        remote.fs.get_file(remote.path, str(tmp))
-        with contextlib.suppress(FileNotFoundError):
-            local.with_suffix(".json").write_bytes(remote.with_suffix(".json").read_bytes())
-        tmp.replace(local)
+        try:
+            with space_checked(local):
+                remote.fs.get_file(remote.path, str(tmp))
+                with contextlib.suppress(FileNotFoundError):
+                    write_bytes(
+                        local.with_suffix(".json"), remote.with_suffix(".json").read_bytes()
+                    )
+                tmp.replace(local)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         return local
     ensure_base(local_dir, spec, progress=progress, log=log, recipe=recipe)
     remote.fs.put_file(str(local), remote.path)
@@ -235,12 +242,18 @@ def ensure_base(
             f"{spec.epochs} epochs on the pretraining world; once, then cached)"
         )
         tmp = path.with_name(f"{path.stem}.{threading.get_ident()}.partial")
-        info = recipe.build(spec, tmp, progress)
-        tmp.replace(path)
-        info = {**info, "key": base_key(spec, recipe), "student": recipe.student}
-        info["spec"] = asdict(spec)
-        info["created_at"] = datetime.now(timezone.utc).isoformat()
-        path.with_suffix(".json").write_text(json.dumps(info, indent=1))
+        try:
+            with space_checked(path):
+                info = recipe.build(spec, tmp, progress)
+                info = {**info, "key": base_key(spec, recipe), "student": recipe.student}
+                info["spec"] = asdict(spec)
+                info["created_at"] = datetime.now(timezone.utc).isoformat()
+                # the cost file first: a base on disk always has its cost beside it
+                write_bytes(path.with_suffix(".json"), json.dumps(info, indent=1).encode())
+                tmp.replace(path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         log(
             f"base {path.name}: {info['seconds']:.0f} s, {info['energy_j']:.0f} J "
             f"({info['energy_source']}), reported once and never in a day's energy"

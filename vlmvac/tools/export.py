@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from collections.abc import Sequence
@@ -10,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vlmvac.storage import StoragePath
+from vlmvac.storage import StoragePath, space_checked, write_bytes
 from vlmvac.types import CLASS_NAMES, Label
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -45,6 +46,14 @@ def read_yolo_label(path: str | Path, height: int, width: int) -> tuple[np.ndarr
     return boxes.astype(np.float32), a[:, 0].astype(np.int64)
 
 
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """Write an RGB uint8 image to `path` as a PNG, whole or not at all (temp file, rename)."""
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"could not encode {path} as a PNG")
+    write_bytes(path, png.tobytes())
+
+
 def _split(n: int, val_fraction: float, seed: int) -> np.ndarray:
     """A boolean mask of the frames that go to `val` (none when val_fraction is 0)."""
     if not 0.0 <= val_fraction < 1.0:
@@ -74,34 +83,50 @@ def export_yolo(
     out_dir = Path(out_dir).resolve()
     is_val = _split(len(images), val_fraction, seed)
     splits = ["train", "val"] if is_val.any() else ["train"]
-    for s in splits:
-        (out_dir / "images" / s).mkdir(parents=True, exist_ok=True)
-        (out_dir / "labels" / s).mkdir(parents=True, exist_ok=True)
-    for i, (im, lab) in enumerate(zip(images, labels, strict=True)):
-        im = np.asarray(im)
-        if im.dtype != np.uint8 or im.ndim != 3 or im.shape[2] != 3:
-            raise ValueError(f"image {i}: expected RGB uint8 (H, W, 3), got {im.dtype} {im.shape}")
-        stem = f"{i:06d}"
-        if stems is not None:
-            stem += "_" + _UNSAFE.sub("_", str(stems[i]))[:80]
-        split = "val" if is_val[i] else "train"
-        h, w = im.shape[:2]
-        img_path = out_dir / "images" / split / f"{stem}.png"
-        if not cv2.imwrite(str(img_path), cv2.cvtColor(im, cv2.COLOR_RGB2BGR)):
-            raise OSError(f"could not write {img_path}")
-        lines = yolo_lines(lab, h, w)
-        (out_dir / "labels" / split / f"{stem}.txt").write_text("".join(ln + "\n" for ln in lines))
-    # JSON-quoted scalars are valid YAML and survive odd characters in paths and names
-    q = json.dumps
-    yaml_text = (
-        f"path: {q(str(out_dir))}\n"
-        "train: images/train\n"
-        f"val: images/{'val' if is_val.any() else 'train'}\n"
-        f"nc: {len(names)}\n"
-        "names:\n" + "".join(f"  {i}: {q(str(n))}\n" for i, n in enumerate(names))
-    )
-    data_yaml = out_dir / "data.yaml"
-    data_yaml.write_text(yaml_text)
+    folders = [out_dir / kind / s for kind in ("images", "labels") for s in splits]
+    made = [
+        d for d in (out_dir, out_dir / "images", out_dir / "labels", *folders) if not d.exists()
+    ]
+    written: list[Path] = []
+    try:
+        with space_checked(out_dir):
+            for d in folders:
+                d.mkdir(parents=True, exist_ok=True)
+            for i, (im, lab) in enumerate(zip(images, labels, strict=True)):
+                im = np.asarray(im)
+                if im.dtype != np.uint8 or im.ndim != 3 or im.shape[2] != 3:
+                    raise ValueError(
+                        f"image {i}: expected RGB uint8 (H, W, 3), got {im.dtype} {im.shape}"
+                    )
+                stem = f"{i:06d}"
+                if stems is not None:
+                    stem += "_" + _UNSAFE.sub("_", str(stems[i]))[:80]
+                split = "val" if is_val[i] else "train"
+                h, w = im.shape[:2]
+                written.append(out_dir / "images" / split / f"{stem}.png")
+                write_png(written[-1], im)
+                lines = yolo_lines(lab, h, w)
+                written.append(out_dir / "labels" / split / f"{stem}.txt")
+                write_bytes(written[-1], "".join(ln + "\n" for ln in lines).encode())
+            # JSON-quoted scalars are valid YAML and survive odd characters in paths and names
+            q = json.dumps
+            yaml_text = (
+                f"path: {q(str(out_dir))}\n"
+                "train: images/train\n"
+                f"val: images/{'val' if is_val.any() else 'train'}\n"
+                f"nc: {len(names)}\n"
+                "names:\n" + "".join(f"  {i}: {q(str(n))}\n" for i, n in enumerate(names))
+            )
+            data_yaml = out_dir / "data.yaml"
+            write_bytes(data_yaml, yaml_text.encode())
+    except BaseException:
+        # a dataset missing files would train on part of the buffer: leave none of it
+        for path in written:
+            path.unlink(missing_ok=True)
+        for d in reversed(made):
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        raise
     return data_yaml
 
 

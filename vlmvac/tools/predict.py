@@ -34,11 +34,12 @@ def image_files(path: Path) -> list[Path]:
 def predict_files(
     student: Student, paths: list[Path], out_dir: Path, threshold: float = 0.0
 ) -> Iterator[Prediction]:
-    """Run `student` on each file and draw its boxes at or above `threshold` to out_dir/STEM.png."""
-    import cv2
-
+    """Run `student` on each file and draw its boxes at or above `threshold` to out_dir/STEM.png
+    (StorageFull when the disk is full: no PNG is half-written)."""
     from vlmvac.analysis.report import draw_detections
     from vlmvac.pool.images import CorruptImageError, decode_image_file
+    from vlmvac.storage import space_checked
+    from vlmvac.tools.export import write_png
 
     out_dir.mkdir(parents=True, exist_ok=True)
     for path in paths:
@@ -49,5 +50,7 @@ def predict_files(
             continue
         dets = student.predict([image])[0]
         drawn = draw_detections(image, dets, threshold)
-        cv2.imwrite(str(out_dir / f"{path.stem}.png"), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+        target = out_dir / f"{path.stem}.png"
+        with space_checked(target):  # a full disk stops here, the PNGs drawn so far whole
+            write_png(target, drawn)
         yield Prediction(path, dets)
