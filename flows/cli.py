@@ -37,7 +37,7 @@ from .commands import (
     cmd_serve,
 )
 from .commands_pool import cmd_migrate, cmd_report, cmd_sql
-from .errors import clear_errors, no_traceback
+from .errors import clear_errors, late_server, no_traceback
 from .options import (
     NO_PLOTS_HELP,
     PER_RUN,
@@ -409,6 +409,10 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:
         if isinstance(e, clear_errors()):
             print(f"vlmvac {args.command}: {escape_controls(str(e))}", file=sys.stderr)
+            return 1
+        late = late_server(e)
+        if late:
+            print(f"vlmvac {args.command}: {late}", file=sys.stderr)
             return 1
         if not no_space(e):
             raise

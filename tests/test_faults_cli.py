@@ -133,6 +133,50 @@ def test_killing_a_backfill_reaps_its_temporary_prefect_server(
             proc.kill()
 
 
+def _late_server_said(err: str, wait: str) -> None:
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert f"did not answer within {wait} s" in err and "prefect server start" in err, err
+    assert "PREFECT_API_URL" in err and "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS" in err
+
+
+def test_a_temporary_server_late_to_start_is_one_line_naming_the_ways_out(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import flows.cli
+
+    def late(args):
+        raise RuntimeError(
+            "Timed out while attempting to connect to ephemeral Prefect API server. Ephemeral "
+            "server process exited with code 1. stdout: \nstderr: sqlite3.OperationalError: ..."
+        )
+
+    monkeypatch.setattr(flows.cli, "cmd_backfill", late)
+    assert main(["backfill", "--storage", str(tmp_path / "store")]) == 1
+    err = capsys.readouterr().err.strip()
+    _late_server_said(err, os.environ["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"])
+    assert "exited with code 1" in err and "sqlite3" not in err
+
+
+@pytest.mark.slow
+def test_a_temporary_server_that_does_not_start_in_time_is_one_line_and_exit_1(
+    tmp_path: Path,
+) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env["PREFECT_HOME"] = str(tmp_path / "prefect")
+    env["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"] = "1"  # it takes seconds to start
+    cmd = [sys.executable, "-m", "flows.cli", "day", "--day", "1", "--base", "scratch"]
+    cmd += ["--frames-per-day", "2", "--storage", str(tmp_path / "store")]
+    done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1, done.stderr[-3000:]
+    _late_server_said(done.stderr.strip(), "1")
+    env.pop("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS")
+    probe = (
+        "import flows, os; print(os.environ['PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS'])"
+    )
+    waits = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True)
+    assert int(waits.stdout) >= 300  # unset: a patient wait, not Prefect's 20 s
+
+
 def test_prefect_logs_keep_a_clear_errors_message_without_its_traceback() -> None:
     import logging
 
