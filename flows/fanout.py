@@ -203,6 +203,11 @@ def run_chains(
         runs, firsts = _unfinished(runs, days, progress)
         if not runs:  # all done: no cluster to start
             return []
+    limit = max((cfg.teacher_fleet_limit for cfg in runs), default=0)
+    if limit:  # once, here: runs creating it at once race on the server (a traceback in its log)
+        from .throttle import ensure_teacher_limit
+
+        get_run_logger().info(ensure_teacher_limit(limit))
     if not parallel(workers, address):
         rows = []
         for cfg, first in zip(runs, firsts):

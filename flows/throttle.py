@@ -10,6 +10,7 @@ changes it for the whole fleet. Runs without a fleet limit never talk to it.
 from __future__ import annotations
 
 import functools
+import threading
 
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.actions import (
@@ -23,12 +24,18 @@ from vlmvac.config import RunConfig
 from vlmvac.teacher import Throttle
 
 TEACHER_LIMIT = "vlmvac-teacher"  # the global concurrency limit's name: keep it stable
+_CREATING = threading.Lock()  # one creator per process: a fleet's worker threads start together
 
 
 def ensure_teacher_limit(slots: int, update: bool = False) -> str:
     """Create the `vlmvac-teacher` limit with `slots` when missing (update: set it to `slots`
-    when it exists); what was done, in words."""
-    with get_client(sync_client=True) as client:
+    when it exists); what was done, in words.
+
+    The fleet's runs find it made by their flow before they fan out (`flows.fanout.run_chains`):
+    two processes creating it at once make the server log a traceback (a UNIQUE constraint
+    failed), though the one that lost finds the other's limit and goes on.
+    """
+    with _CREATING, get_client(sync_client=True) as client:
         try:
             found = client.read_global_concurrency_limit_by_name(TEACHER_LIMIT)
         except ObjectNotFound:
