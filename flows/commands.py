@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
-from vlmvac.storage import is_remote
+from vlmvac.storage import is_remote, no_space
 
 from .commands_pool import print_report
 from .terminal import runs_progress
@@ -237,22 +237,31 @@ def cmd_predict(args: argparse.Namespace) -> int:
     local = Path("predictions") if is_remote(args.storage) else args.storage / "predictions"
     out_dir = args.out or local / f"{args.run}-day-{args.day}"
     predicted = skipped = 0
-    for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
-        if p.detections is None:
-            print(escape_controls(f"{p.path}: skipped ({p.error})"))
-            skipped += 1
-            continue
-        predicted += 1
-        dets = p.detections
-        keep = dets.scores >= args.threshold
-        confident = dets.max_score >= cfg.gate_threshold
-        gate = "confident" if confident else "uncertain: would ask the teacher"
-        n = int(keep.sum())
-        print(
-            f"{escape_controls(str(p.path))}: {n} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})"
-        )
-        for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
-            print(f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]")
+    try:
+        for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
+            if p.detections is None:
+                print(escape_controls(f"{p.path}: skipped ({p.error})"))
+                skipped += 1
+                continue
+            predicted += 1
+            dets = p.detections
+            keep = dets.scores >= args.threshold
+            confident = dets.max_score >= cfg.gate_threshold
+            gate = "confident" if confident else "uncertain: would ask the teacher"
+            n = int(keep.sum())
+            print(
+                f"{escape_controls(str(p.path))}: {n} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})"
+            )
+            for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
+                print(
+                    f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]"
+                )
+    except OSError as e:  # unreadable images are skipped above: this is the drawings' folder
+        if no_space(e):
+            raise
+        said = f"cannot draw to {out_dir}: {e.strerror or e}"
+        print(f"vlmvac predict: {escape_controls(said)}", file=sys.stderr)
+        return 1
     if not predicted:
         print(
             f"vlmvac predict: nothing predicted: no readable image under {args.path} "

@@ -377,6 +377,11 @@ def test_a_full_disk_in_predict_is_one_line_exit_1_and_no_png_is_half_written(
     err = cap.err.strip()
     assert len(err.splitlines()) == 1 and "no space left" in err and str(out / "01.png") in err
     assert [p.name for p in out.iterdir()] == ["00.png"]  # whole; the rest never begun
+    (tmp_path / "file").write_text("")  # a drawings folder that cannot be made: one line too
+    argv[-1] = str(tmp_path / "file" / "drawn")
+    assert main([*argv, "--storage", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot draw to" in err and "Traceback" not in err, err
 
 
 def test_a_full_disk_in_pretrain_is_one_line_exit_1_and_leaves_no_partial_base(
