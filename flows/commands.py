@@ -275,9 +275,19 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """vlmvac export: a day's replay buffer as a YOLO dataset."""
-    from vlmvac.tools.export import export_buffer
+    from vlmvac.tools.export import buffer_training_set, export_yolo
 
-    data = export_buffer(args.storage, args.run, args.day, args.out)
+    frame_ids, images, labels = buffer_training_set(args.storage, args.run, args.day)
+    try:
+        data = export_yolo(images, labels, args.out, stems=frame_ids)
+    except OSError as e:
+        if no_space(e):
+            raise
+        from vlmvac.printable import escape_controls
+
+        said = f"cannot write the dataset to {args.out}: {e.strerror or e}"
+        print(f"vlmvac export: {escape_controls(said)}", file=sys.stderr)
+        return 1
     print(f"wrote a YOLO dataset of {args.run} day {args.day}'s buffer: {data}")
     print(f"train it with: yolo detect train data={data} model=yolov8n.yaml")
     return 0

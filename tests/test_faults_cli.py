@@ -345,7 +345,12 @@ def test_a_full_disk_in_export_is_one_line_exit_1_and_leaves_no_part_of_the_data
         assert main(argv) == 1
         _one_line_full(capsys, kept)
         assert sorted(p.name for p in kept.rglob("*")) == ["images", "notes.txt", "train"]
-    assert main(argv) == 0 and len(list(kept.rglob("*.png"))) == 4
+    assert main(argv) == 0 and len(list(kept.rglob("*.png"))) == 4  # room again: all of it
+    (tmp_path / "notes").write_text("a file, not a folder")
+    argv[1] = str(tmp_path / "notes" / "yolo")
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot write the dataset" in err, err
 
 
 def test_a_full_disk_in_predict_is_one_line_exit_1_and_no_png_is_half_written(
