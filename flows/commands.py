@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
-from vlmvac.storage import is_remote
+from vlmvac.storage import is_remote, no_space
 
 from .commands_pool import print_report
 from .terminal import runs_progress
@@ -239,22 +239,31 @@ def cmd_predict(args: argparse.Namespace) -> int:
     local = Path("predictions") if is_remote(args.storage) else args.storage / "predictions"
     out_dir = args.out or local / f"{args.run}-day-{args.day}"
     predicted = skipped = 0
-    for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
-        if p.detections is None:
-            print(escape_controls(f"{p.path}: skipped ({p.error})"))
-            skipped += 1
-            continue
-        predicted += 1
-        dets = p.detections
-        keep = dets.scores >= args.threshold
-        confident = dets.max_score >= cfg.gate_threshold
-        gate = "confident" if confident else "uncertain: would ask the teacher"
-        n = int(keep.sum())
-        print(
-            f"{escape_controls(str(p.path))}: {n} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})"
-        )
-        for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
-            print(f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]")
+    try:
+        for p in predict_files(student, image_files(args.path), out_dir, args.threshold):
+            if p.detections is None:
+                print(escape_controls(f"{p.path}: skipped ({p.error})"))
+                skipped += 1
+                continue
+            predicted += 1
+            dets = p.detections
+            keep = dets.scores >= args.threshold
+            confident = dets.max_score >= cfg.gate_threshold
+            gate = "confident" if confident else "uncertain: would ask the teacher"
+            n = int(keep.sum())
+            print(
+                f"{escape_controls(str(p.path))}: {n} box(es) >= {args.threshold}, max {dets.max_score:.3f} ({gate})"
+            )
+            for box, score, cls in zip(dets.boxes[keep], dets.scores[keep], dets.classes[keep]):
+                print(
+                    f"  {CLASS_NAMES[cls]:5s} {score:.3f}  [{', '.join(f'{v:.1f}' for v in box)}]"
+                )
+    except OSError as e:  # unreadable images are skipped above: this is the drawings' folder
+        if no_space(e):
+            raise
+        said = f"cannot draw to {out_dir}: {e.strerror or e}"
+        print(f"vlmvac predict: {escape_controls(said)}", file=sys.stderr)
+        return 1
     if not predicted:
         print(
             f"vlmvac predict: nothing predicted: no readable image under {args.path} "
@@ -268,9 +277,19 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """vlmvac export: a day's replay buffer as a YOLO dataset."""
-    from vlmvac.tools.export import export_buffer
+    from vlmvac.tools.export import buffer_training_set, export_yolo
 
-    data = export_buffer(args.storage, args.run, args.day, args.out)
+    frame_ids, images, labels = buffer_training_set(args.storage, args.run, args.day)
+    try:
+        data = export_yolo(images, labels, args.out, stems=frame_ids)
+    except OSError as e:
+        if no_space(e):
+            raise
+        from vlmvac.printable import escape_controls
+
+        said = f"cannot write the dataset to {args.out}: {e.strerror or e}"
+        print(f"vlmvac export: {escape_controls(said)}", file=sys.stderr)
+        return 1
     print(f"wrote a YOLO dataset of {args.run} day {args.day}'s buffer: {data}")
     print(f"train it with: yolo detect train data={data} model=yolov8n.yaml")
     return 0
