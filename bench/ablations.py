@@ -31,7 +31,7 @@ ABLATIONS = {
 
 def run(name: str, storage: Path, seed: int, workers: int, more: list[str] = ()) -> dict:
     """One ablation through the CLI; its Table I from the pool."""
-    from vlmvac.analysis import report
+    from vlmvac.analysis import load
     from vlmvac.analysis.table1 import EVAL_DAYS, TableOne
 
     methods, extra = ABLATIONS[name]
@@ -50,7 +50,7 @@ def run(name: str, storage: Path, seed: int, workers: int, more: list[str] = ())
     cmd += ["--base-dir", str(storage / "base"), *extra, *more]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    metrics, holdout = report.load_metrics(out), report.load_holdout(out)
+    metrics, holdout = load.load_metrics(out), load.load_holdout(out)
     world = _world([*extra, *more])
     table = TableOne.build(metrics, EVAL_DAYS, holdout, world).to_json([seed])["methods"]
     return {"ablation": name, "options": extra, "seed": seed, "methods": table,

@@ -51,9 +51,9 @@ def _mean(xs: list) -> float | None:
 
 def rows(storage: Path, variant: str) -> list[dict]:
     """One row per seed of a variant's storage."""
-    from vlmvac.analysis import report
+    from vlmvac.analysis import load
 
-    metrics = report.load_metrics(storage / variant)
+    metrics = load.load_metrics(storage / variant)
     out = []
     for seed in sorted({m["seed"] for m in metrics}):
         mine = [m for m in metrics if m["seed"] == seed]

@@ -29,7 +29,7 @@ BUDGET = ["--days", "9", "--frames-per-day", "135", "--epochs", "10"]
 
 def run(scale: float, storage: Path, seed: int, workers: int, more: list[str]) -> list[dict]:
     """One error scale through the CLI; a JSON row per method from its Table I."""
-    from vlmvac.analysis import report
+    from vlmvac.analysis import load
     from vlmvac.analysis.table1 import EVAL_DAYS, TableOne, teacher_summary
 
     out = storage / f"scale-{scale:g}"
@@ -38,7 +38,7 @@ def run(scale: float, storage: Path, seed: int, workers: int, more: list[str]) -
     cmd += ["--base-dir", str(storage / "base"), "--teacher-error-scale", str(scale), *more]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    metrics, holdout = report.load_metrics(out), report.load_holdout(out)
+    metrics, holdout = load.load_metrics(out), load.load_holdout(out)
     table = TableOne.build(metrics, EVAL_DAYS, holdout).to_json([seed])["methods"]
     wall = round(time.perf_counter() - t0)
     rows = []

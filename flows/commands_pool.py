@@ -13,7 +13,7 @@ from .terminal import rich_wanted
 
 def print_report(storage, plots: bool) -> None:
     """The text report: rich tables on a terminal, plain text when piped."""
-    from vlmvac.analysis import report
+    from vlmvac.analysis import figures, load, report
 
     if not rich_wanted("table"):
         print(report.render(storage, plots=plots))
@@ -23,18 +23,18 @@ def print_report(storage, plots: bool) -> None:
     from .terminal import print_rich_table
 
     storage = check_storage(storage)
-    rows = report.load_metrics(storage)
+    rows = load.load_metrics(storage)
     if not rows:
         print(report.render(storage, plots=plots))
         return
-    table = report.build_table(storage, rows)
+    table = load.build_table(storage, rows)
     header, body = report.table_one_rows(table)
     print_rich_table(header, body, f"Table I ({report.window_words(table.window)})")
     print(table.caption())
     print(report.budget_line(storage))
     print_rich_table(report.PER_DAY_HEADER, report.per_day_rows(rows), "Per day (mean over seeds)")
     if plots:
-        print("plots: " + ", ".join(str(p) for p in report.plot(rows, storage / "report")))
+        print("plots: " + ", ".join(str(p) for p in figures.plot(rows, storage / "report")))
 
 
 def cmd_migrate(args: argparse.Namespace) -> int:
@@ -98,14 +98,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 def _reported(storage: StoragePath) -> StoragePath | None:
     """The storage to report: `storage`, or the one folder in it that `demo` or `reproduce`
     wrote runs to (said on stderr); None, with one line on stderr, when there is nothing."""
-    from vlmvac.analysis import report
+    from vlmvac.analysis import load
     from vlmvac.pool import StorageError, check_storage
     from vlmvac.printable import escape_controls
 
     storage = check_storage(storage)
-    if report.load_metrics(storage):
+    if load.load_metrics(storage):
         return storage
-    inner = report.protocol_folders(storage)
+    inner = load.protocol_folders(storage)
     if len(inner) > 1:
         raise StorageError(
             f"storage {storage} holds no runs of its own but {len(inner)} folders of runs: "

@@ -61,7 +61,7 @@ def test_a_stray_file_in_a_partition_is_not_counted(storage: Path) -> None:
         / "part-0.parquet"
     )
     shutil.copy(metrics, metrics.with_name("part-0 (copy).parquet"))
-    from vlmvac.analysis.report import load_metrics
+    from vlmvac.analysis.load import load_metrics
 
     assert len(load_metrics(storage)) == 4  # Table I's rows: 2 runs x 2 days, the copy ignored
 

@@ -155,7 +155,8 @@ def test_every_rendering_carries_the_teachers_caption(tmp_path):
 
     from vlmvac.analysis.artifacts import final_markdown
     from vlmvac.analysis.html import build_html
-    from vlmvac.analysis.report import build_table, load_metrics, render
+    from vlmvac.analysis.load import build_table, load_metrics
+    from vlmvac.analysis.report import render
     from vlmvac.pool import Pool
 
     pool = Pool(tmp_path)

@@ -140,7 +140,7 @@ def test_paired_against_the_reference_method():
 
 
 def test_buffer_size_plot_is_written(tmp_path):
-    from vlmvac.analysis.report import plot_buffer_sizes
+    from vlmvac.analysis.figures import plot_buffer_sizes
 
     sweep = {
         "buffer_sizes": {"100": {"replay": 0.5, "random": 0.4}, "300": {"replay": 0.6}},

@@ -166,13 +166,13 @@ def test_rich_tables_fit_the_terminal_and_never_cut_a_header_or_a_value(
     columns: int, tmp_path, capsys, monkeypatch
 ):
     from flows.terminal import header_words, print_rich_table
-    from vlmvac.analysis import report
+    from vlmvac.analysis import load, report
 
     root = make_report_pool(tmp_path / "pool")
-    rows = report.load_metrics(root)
+    rows = load.load_metrics(root)
     monkeypatch.setenv("COLUMNS", str(columns))
     tables = [
-        report.table_one_rows(report.build_table(root, rows)),
+        report.table_one_rows(load.build_table(root, rows)),
         (report.PER_DAY_HEADER, report.per_day_rows(rows)),
     ]
     stacked = []

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 
-from vlmvac.analysis import report
+from vlmvac.analysis import figures, load, report
 from vlmvac.analysis.table1 import MISSING, TableOne, missing
 from vlmvac.storage import StoragePath
 
@@ -113,7 +113,7 @@ def _plots_markdown(rows: list[dict]) -> str:
     from vlmvac.analysis.html import data_uri, figure_png
 
     out = []
-    for key, fig in report.figures(rows, keys=tuple(PLOTS)).items():
+    for key, fig in figures.figures(rows, keys=tuple(PLOTS)).items():
         fig.set_dpi(PLOT_DPI)  # savefig's default dpi is the figure's
         out.append(f"![{PLOTS[key]}]({data_uri(figure_png(fig))})")
     return "\n\n".join(out)
@@ -121,8 +121,8 @@ def _plots_markdown(rows: list[dict]) -> str:
 
 def day_markdown(storage: StoragePath | str, row: dict, plots: bool = True) -> str:
     """A day's page: its F1, query share and cost, Table I so far, and the plots so far."""
-    rows = report.load_metrics(storage)
-    table = report.build_table(storage, rows)
+    rows = load.load_metrics(storage)
+    table = load.build_table(storage, rows)
     frames = row.get("frames") or 0
     share = 100.0 * row.get("queries", 0) / frames if frames else float("nan")
     parts = [
@@ -152,10 +152,10 @@ def day_markdown(storage: StoragePath | str, row: dict, plots: bool = True) -> s
 
 def final_markdown(storage: StoragePath | str, title: str) -> str:
     """A backfill's page: the whole Table I and the per-day table."""
-    rows = report.load_metrics(storage)
+    rows = load.load_metrics(storage)
     if not rows:
         return f"# {title}\n\nno daily_metrics under {storage}\n"
-    table = report.build_table(storage, rows)
+    table = load.build_table(storage, rows)
     return (
         "\n\n".join(
             [

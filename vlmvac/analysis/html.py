@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vlmvac.analysis import report
+from vlmvac.analysis import figures, load, report
 from vlmvac.analysis.forgetting import accuracy_matrix, forgetting_by_run
 from vlmvac.analysis.table1 import COLUMNS, EVAL_DAYS, MISSING, TableOne
 from vlmvac.storage import StoragePath, location
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 THUMB_PX = 96
 PER_CLUSTER = 4
 PER_RUN = 60
-_AVOID_RGB, _SUCK_RGB = (230, 40, 40), (40, 200, 60)  # report.draw_detections' colours
+_AVOID_RGB, _SUCK_RGB = (230, 40, 40), (40, 200, 60)  # tools/draw.draw_detections' colours
 # The classes of Table I's cells that are styled (and found by tests) apart.
 _CLASSES = {"method": "method", "f1": "num f1", "f1_paper": "num f1-paper", "f1_reported": "paper"}
 
@@ -320,7 +320,7 @@ def build_html(
     from vlmvac.pool import Pool
 
     storage = location(storage)
-    rows = report.load_metrics(storage)
+    rows = load.load_metrics(storage)
     now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     head = (
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
@@ -333,8 +333,8 @@ def build_html(
         msg = f"no daily_metrics under {storage}: run `vlmvac backfill` or `vlmvac demo` first"
         return head + f'<p id="empty">{_e(msg)}</p></main></body></html>'
     pool = Pool(storage)
-    holdout = report.load_holdout(storage)
-    table = TableOne.build(rows, holdout=holdout, setups=report.run_setups(storage))
+    holdout = load.load_holdout(storage)
+    table = TableOne.build(rows, holdout=holdout, setups=load.run_setups(storage))
     runs = sorted({r["run_id"] for r in rows})
     days = f"days {table.window[0]}-{table.window[1]}"
     if table.window[0] < EVAL_DAYS[0]:
@@ -361,7 +361,7 @@ def build_html(
             "measured against the teacher's labels, as in the paper.</p>"
         )
     plots = []
-    for key, fig in report.figures(rows).items():
+    for key, fig in figures.figures(rows).items():
         plots.append(f'<img src="{data_uri(figure_png(fig))}" alt="{_e(key)} per day">')
     parts += ['<h2 id="plots">Per-day plots</h2>', f'<div class="plots">{"".join(plots)}</div>']
     parts += ['<h2 id="per-day-h">Per day (mean over seeds)</h2>', per_day_html(rows)]

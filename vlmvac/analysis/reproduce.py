@@ -6,7 +6,7 @@ floor and the buffer-size sweep. Nothing runs here: the flows run the days, this
 
 from __future__ import annotations
 
-from vlmvac.analysis import report
+from vlmvac.analysis import figures, load
 from vlmvac.analysis.stats import by_buffer_size, compare
 from vlmvac.analysis.table1 import PAPER_WORLD, TableOne
 from vlmvac.config import RunConfig
@@ -28,8 +28,8 @@ def reproduce_results(
     """
     ids = {r.run_id for r in runs}
     # read once: on a bucket each read lists every partition
-    every, holdout = report.load_metrics(cfg.storage), report.load_holdout(cfg.storage)
-    stored = report.run_setups(cfg.storage)
+    every, holdout = load.load_metrics(cfg.storage), load.load_holdout(cfg.storage)
+    stored = load.run_setups(cfg.storage)
     # the registered config wins; the config asked for fills what it lacks (or a missing run)
     setups = {r.run_id: {**r.to_dict(), **stored.get(r.run_id, {})} for r in runs}
     table = TableOne.build(
@@ -45,6 +45,6 @@ def reproduce_results(
     extra.update(by_buffer_size(cfg.storage, groups, days, metrics=every))
     if plots and len(extra["buffer_sizes"]) > 1:
         extra["buffer_plot"] = str(
-            report.plot_buffer_sizes(extra, location(cfg.storage) / "report")
+            figures.plot_buffer_sizes(extra, location(cfg.storage) / "report")
         )
     return table, extra

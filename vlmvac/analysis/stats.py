@@ -236,7 +236,7 @@ def compare(
     where a buffer can help; a first visit scores what the base and the other rooms taught);
     `paired_holdout` pairs the final held-out F1 over every room seen. metrics and holdout: the
     storage's daily_metrics and holdout rows when the caller has them (else they are read)."""
-    from vlmvac.analysis.report import load_holdout, load_metrics
+    from vlmvac.analysis.load import load_holdout, load_metrics
 
     ids = {c.run_id for c in runs}
     metrics = load_metrics(storage) if metrics is None else metrics
@@ -302,7 +302,7 @@ def by_buffer_size(
     """`buffer_sizes` and `buffer_sizes_revisit`: per buffer size (the runs of `groups`, size ->
     RunConfigs), each method's F1 over `days` and over its revisit days, mean over seeds.
     metrics: the storage's daily_metrics rows when the caller has them (else they are read)."""
-    from vlmvac.analysis.report import load_metrics
+    from vlmvac.analysis.load import load_metrics
 
     every = load_metrics(storage) if metrics is None else metrics
     again = revisits(every)

@@ -36,9 +36,9 @@ def predict_files(
 ) -> Iterator[Prediction]:
     """Run `student` on each file and draw its boxes at or above `threshold` to out_dir/STEM.png
     (StorageFull when the disk is full: no PNG is half-written)."""
-    from vlmvac.analysis.report import draw_detections
     from vlmvac.pool.images import CorruptImageError, decode_image_file
     from vlmvac.storage import space_checked
+    from vlmvac.tools.draw import draw_detections
     from vlmvac.tools.export import write_png
 
     out_dir.mkdir(parents=True, exist_ok=True)
