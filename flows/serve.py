@@ -34,8 +34,15 @@ def _reap(signum: int, frame: object) -> None:
     os.kill(os.getpid(), signum)  # die of the signal, as without this handler
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    # a KeyboardInterrupt would leave the process waiting at exit for the teacher's worker
+    # threads, each in a request up to its deadline; SIGTERM's path ends them at once
+    signal.signal(signal.SIGINT, _reap)  # a second Ctrl-C: die now
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 def reap_on_signal() -> None:
-    """On SIGTERM or SIGHUP, stop the Prefect servers we started before dying.
+    """On SIGTERM or SIGHUP, stop the Prefect servers we started before dying; Ctrl-C is SIGTERM.
 
     Prefect stops its temporary server at exit, but a signal's default action skips exit
     handlers, which would leave a ~200 MB `uvicorn prefect.server` behind per killed backfill.
@@ -43,6 +50,8 @@ def reap_on_signal() -> None:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         if signal.getsignal(sig) in (signal.SIG_DFL, None):
             signal.signal(sig, _reap)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
 
 
 def start_prefect_server(port: int) -> subprocess.Popen:

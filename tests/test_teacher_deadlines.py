@@ -1,5 +1,6 @@
 """Every teacher wait has a bound: dripping bodies, silent servers, long Retry-After, 5xx forever,
-task retries of a stopped day, SIGTERM in a backoff, and a key no header can carry."""
+task retries of a stopped day, SIGTERM in a backoff, Ctrl-C in a stalled request, and a key no
+header can carry."""
 
 from __future__ import annotations
 
@@ -294,6 +295,54 @@ def test_sigterm_stops_a_backfill_in_a_backoff_within_5_s(
                 proc.kill()
                 proc.wait()
     assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a test run in the background ignores it
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("times", [1, 2])
+def test_ctrl_c_stops_a_backfill_in_a_stalled_request_within_5_s(
+    tmp_path: Path, fresh_prefect_home: Path, times: int
+) -> None:
+    from vlmvac.pool import Pool
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_API_URL", "OPENAI_API_KEY")}
+    env["PREFECT_HOME"] = str(fresh_prefect_home)
+    store = tmp_path / "store"
+    with OpenAIStub(default=Hang(120)) as stub:  # accepts, never answers
+        argv = ["backfill", "--days", "1", "--frames-per-day", "8", "--epochs", "1"]
+        argv += ["--embedder", "tfidf", "--base", "scratch", "--workers", "1", "--methods"]
+        argv += ["naive", "--teacher", "openai", "--grounder", "simulated"]
+        argv += ["--teacher-base-url", stub.base_url, "--storage", str(store)]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "flows.cli", *argv],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_default_sigint,
+        )
+        try:
+            t0 = time.monotonic()
+            while not stub.requests and proc.poll() is None and time.monotonic() - t0 < 240:
+                time.sleep(0.05)
+            assert stub.requests, f"no teacher request: {proc.poll()}"
+            time.sleep(1.0)
+            sent = time.monotonic()
+            for _ in range(times):
+                proc.send_signal(signal.SIGINT)
+                time.sleep(0.2)
+            proc.wait(timeout=60)
+            took = time.monotonic() - sent
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
+    assert Pool(store).read("daily_metrics").num_rows == 0  # the day is not recorded done
 
 
 @pytest.mark.slow
