@@ -1,5 +1,5 @@
-"""A teacher that lies, refuses or dies (issue 11): parse errors, the breaker, failed days and the
-reply cache."""
+"""A teacher that lies, refuses or dies (issue 11): parse errors, reasoning text, box numbers past
+float range, the breaker, failed days and the reply cache."""
 
 from __future__ import annotations
 
@@ -59,6 +59,91 @@ def test_an_oversized_reply_is_recorded_as_parse_error_not_ok() -> None:
     [res] = query_frames([frame], Chatty(), SimulatedGrounder(), concurrency=1)
     assert res.status == "parse_error" and res.label is None and "limit" in res.error
     assert parse_answer("nail, avoid, 1, " + "wooden floor").floor == "wooden floor"  # still fine
+
+
+@pytest.mark.parametrize(
+    "reply",
+    [
+        "<think> I see nails, avoid, 2, wooden floor ...",  # cut at max_tokens mid-thought
+        "<think>nails, avoid, 2, wooden floor</think>\n   ",
+        "nails, avoid, 2, wooden floor</think>",  # the opening tag was in the prompt
+    ],
+)
+def test_reasoning_text_is_never_an_answer(reply: str) -> None:
+    with pytest.raises(AnswerParseError, match="no answer besides the reasoning"):
+        parse_answer(reply)
+
+
+def test_the_answer_after_the_reasoning_is_read() -> None:
+    answer = parse_answer("<think>nails, avoid, 2, wooden floor?</think>\ncrumbs, suck, 1, carpet")
+    assert (answer.item, answer.action, answer.count) == ("crumbs", "suck", 1)
+
+
+def test_an_unclosed_reasoning_block_leaves_no_box() -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import OpenAIVLM, VLMGrounder
+
+    frames = _frames(2)
+    cut = "<think> the box is [1, 1, 8, 8] ... or (1,1),(8,8) maybe, let me look again at"
+    with OpenAIStub(
+        [Reply("<think> I see nails, avoid, 2, wooden floor, so"), Reply(GOOD)],
+        ground=[Reply(cut)],
+    ) as stub:
+        vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
+        res = query_frames(frames, vlm, VLMGrounder(vlm), concurrency=1)
+    assert [r.status for r in res] == ["parse_error", "no_box"]
+    assert res[0].label is None and len(res[1].label.boxes) == 0
+
+
+HUGE = "1" + "0" * 400  # past float range: float() of it raises OverflowError
+
+
+def test_a_grounding_reply_past_float_range_fails_the_frame_and_is_asked_again(
+    tmp_path: Path,
+) -> None:
+    """The broken reply is kept in teacher_cache/ as data: a re-run re-parses it, and asks again
+    when it still does not parse; the re-asked frames replace their rows, never add to them."""
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+
+    broken = Reply(f'{{"boxes": [[{HUGE}, 1, 8, 8]]}}')
+    with OpenAIStub(
+        default=Reply(GOOD),
+        ground=[broken, broken],
+        ground_default=Reply('{"boxes": [[1, 1, 8, 8]]}'),
+    ) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        row = Day.run(cfg, 1)
+        assert (row["failed"], row["frames"]) == (2, 6) and not day_done(cfg, 1)
+        failed = [
+            e for e in Pool(cfg.storage).read("experiences").to_pylist() if e["status"] == "failed"
+        ]
+        assert len(failed) == 2 and all("no coordinate" in e["error"] for e in failed)
+        asked, grounded = len(stub.requests), len(stub.ground_requests)
+        row = Day.run(cfg, 1)  # the server is fixed: the 2 broken replies are asked again
+        assert len(stub.ground_requests) - grounded == 2
+        assert len(stub.requests) - asked == 2  # the teacher's answers came from the cache
+        assert row["failed"] == 0 and day_done(cfg, 1)
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
+
+
+def test_a_cached_reply_the_parser_reads_is_not_asked_again(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import CachedTeacher, ReplyCache
+
+    cache, frame = ReplyCache(tmp_path / "cache"), _frames(1)[0]
+    with OpenAIStub([Reply("one"), Reply("two")], default=Reply("three")) as stub:
+        fussy = CachedTeacher(_vlm(stub), cache, usable=lambda r: r.raw != "one")
+        assert fussy.ask(frame).raw == "one"  # a fresh reply is returned (and kept) as is
+        assert fussy.ask(frame).raw == "two" and len(stub.requests) == 2  # the kept one re-asked
+        hit = fussy.ask(frame)
+        assert hit.raw == "two" and hit.cached and len(stub.requests) == 2
+        assert CachedTeacher(_vlm(stub), cache).ask(frame).raw == "two"  # the new one replaced it
 
 
 # ---------------------------------------------------------------- a dead or refusing teacher

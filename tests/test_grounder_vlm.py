@@ -21,7 +21,7 @@ from vlmvac.teacher import (
     parse_boxes,
     query_frames,
 )
-from vlmvac.teacher.vlm_ground import GROUND_PROMPT_VERSION
+from vlmvac.teacher.vlm_ground import GROUND_PROMPT_VERSION, BoxParseError
 from vlmvac.types import Frame
 
 KEY = "sk-test-Zq8v3NnW1rTy5uIo9pAs"
@@ -74,7 +74,6 @@ def test_each_box_convention_reads_as_the_same_pixel_box(answer: str) -> None:
         "{not json at all [[[",
         '{"boxes": [[10, 20, 50]]}',  # wrong arity
         '{"boxes": [[10, 20, 50, 60, 70]]}',
-        '{"boxes": [[NaN, 20, 50, 60], [10, Infinity, 50, 60]]}',
         '{"boxes": [["10", "20", "50", "60"], [true, 20, 50, 60], [null, 1, 2, 3]]}',
         '{"boxes": [[50, 60, 10, 20]]}',  # corners reversed
         '{"boxes": [[10, 20, 10.5, 60]]}',  # under a pixel wide
@@ -82,6 +81,8 @@ def test_each_box_convention_reads_as_the_same_pixel_box(answer: str) -> None:
         '{"boxes": [[-50, -40, -10, -5]]}',
         '{"boxes": "10, 20, 50, 60"}',
         "[" * 5000,
+        "<think> the box is [10, 20, 50, 60] ...",  # reasoning cut at max_tokens: no answer
+        "<think> so (10,20),(50,60) or <loc_50><loc_200><loc_250><loc_600>",
     ],
 )
 def test_answers_without_a_usable_box_give_none(answer: str) -> None:
@@ -89,9 +90,34 @@ def test_answers_without_a_usable_box_give_none(answer: str) -> None:
     assert boxes.shape == (0, 4) and boxes.dtype == np.float32
 
 
+def test_reasoning_whose_opening_tag_was_in_the_prompt_is_not_read() -> None:
+    answer = 'maybe [0, 0, 5, 5]?</think>\n{"boxes": [[10, 20, 50, 60]]}'
+    assert parse_boxes(answer, W, H).tolist() == PIXEL
+
+
+HUGE = "1" + "0" * 400  # past float range: float() of it raises OverflowError
+
+
+@pytest.mark.parametrize(
+    "answer",
+    [
+        f'{{"boxes": [[{HUGE}, 20, 50, 60]]}}',
+        '{"boxes": [[10, 20, 1e400, 60]]}',
+        '{"boxes": [[NaN, 20, 50, 60]]}',
+        '{"boxes": [[10, 20, 50, 60], [10, Infinity, 50, 60]]}',  # one broken box breaks the reply
+        f'[{{"x1": 10, "y1": 20, "x2": {HUGE}, "y2": 60}}]',
+        f"(10,20),({HUGE},60)",
+        f"<loc_50><loc_{HUGE}><loc_250><loc_600>",
+    ],
+)
+def test_a_box_number_past_float_range_is_a_parse_error(answer: str) -> None:
+    with pytest.raises(BoxParseError, match="no coordinate"):
+        parse_boxes(answer, W, H)
+
+
 def test_boxes_are_clipped_deduplicated_and_capped_in_the_models_order() -> None:
     answer = (
-        '{"boxes": [[-5, -3, 210, 60], [NaN, 0, 1, 1], [120, 10, 150, 40], '
+        '{"boxes": [[-5, -3, 210, 60], [120, 10, 150, 40], '
         "[120, 10, 150, 40], [30, 30, 60, 90], [1, 1, 20, 20]]}"
     )
     boxes = parse_boxes(answer, W, H, limit=3)
@@ -160,7 +186,7 @@ def test_query_frames_records_no_box_and_never_invents_one() -> None:
         0: '{"boxes": [[10, 20, 50, 60]]}',
         1: '{"boxes": []}',
         2: "I'm not sure what you mean.",
-        3: '{"boxes": [[NaN, 0, 5, 5], [10, 20], [90, 90, 10, 10]]}',
+        3: '{"boxes": [[10, 20], [90, 90, 10, 10]]}',
     }
 
     def answer(_: int, body: dict) -> Reply:

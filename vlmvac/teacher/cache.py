@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -54,12 +55,19 @@ class CachedTeacher:
 
     Unparseable answers are cached too (at temperature 0 asking again gives the same); transport
     failures and garbage (an empty or HTML 200, which the teacher raises as `TeacherBadReply`)
-    are not.
+    are not. A stored reply for which `usable` says False is data, not a verdict: it is asked
+    again, and the new reply replaces it.
     """
 
-    def __init__(self, teacher: Teacher, cache: ReplyCache):
+    def __init__(
+        self,
+        teacher: Teacher,
+        cache: ReplyCache,
+        usable: Callable[[TeacherReply], bool] | None = None,
+    ):
         self.teacher = teacher
         self.cache = cache
+        self.usable = usable
         self.name = teacher.name
         self.model = getattr(teacher, "model", teacher.name)
         self.prompt_version = getattr(teacher, "prompt_version", PROMPT_VERSION)
@@ -73,7 +81,7 @@ class CachedTeacher:
         with the teacher's key masked in either."""
         key = cache_key(frame.image, self.prompt_version, self.model, self.endpoint)
         hit = self.cache.get(key)
-        if hit is not None:
+        if hit is not None and (self.usable is None or self.usable(hit)):
             # a cache written before replies were masked may still hold the key
             return replace(self._redacted(hit), cached=True)
         reply = self._redacted(self.teacher.ask(frame))

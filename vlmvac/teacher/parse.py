@@ -61,6 +61,22 @@ MAX_ITEM_CHARS = 60
 MAX_FLOOR_CHARS = 100
 
 
+_THINK_BLOCK = re.compile(r"<think>.*?</think>", re.DOTALL | re.IGNORECASE)
+_THINK_OPEN = re.compile(r"<think>", re.IGNORECASE)
+_THINK_CLOSE = re.compile(r"</think>", re.IGNORECASE)
+
+
+def without_reasoning(text: str) -> str:
+    """`text` less a reasoning model's `<think>` blocks: an unclosed one runs to the end (a reply
+    cut at max_tokens mid-thought), a lone `</think>` ends one that began in the prompt."""
+    text = _THINK_BLOCK.sub(" ", text)
+    opened = _THINK_OPEN.search(text)
+    if opened:
+        text = text[: opened.start()]
+    closes = list(_THINK_CLOSE.finditer(text))
+    return text[closes[-1].end() :] if closes else text
+
+
 @dataclass(frozen=True)
 class ParsedAnswer:
     """The four fields of a teacher answer, normalised."""
@@ -96,7 +112,10 @@ def parse_answer(text: str) -> ParsedAnswer:
         raise AnswerParseError(
             f"reply is {len(text)} characters, over the {MAX_REPLY_CHARS}-character limit", text
         )
-    lines = [ln for ln in (_clean_line(x) for x in text.splitlines()) if ln]
+    answer = without_reasoning(text)  # a reasoning model's thoughts are never the answer
+    if not answer.strip():
+        raise AnswerParseError("no answer besides the reasoning (<think>)", text)
+    lines = [ln for ln in (_clean_line(x) for x in answer.splitlines()) if ln]
     first_error: AnswerParseError | None = None
     for line in lines:
         try:

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from vlmvac.teacher.base import NoBox, Teacher
+from vlmvac.teacher.base import NoBox, Teacher, TeacherBadReply, TeacherReply
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache
-from vlmvac.teacher.parse import NONE_ITEM, normalise_item
+from vlmvac.teacher.parse import NONE_ITEM, normalise_item, without_reasoning
 from vlmvac.teacher.throttle import Throttle, throttled
 from vlmvac.types import Frame, empty_boxes
 
@@ -49,7 +49,6 @@ _PAIR_BOX = re.compile(
 )
 _LOC_BOX = re.compile(r"<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>")
 _FENCE = re.compile(r"```(?:json|JSON)?\s*(.*?)```", re.DOTALL)
-_THINKING = re.compile(r"<think>.*?</think>", re.DOTALL | re.IGNORECASE)
 
 
 def render_ground_prompt(item: str, count: int, width: int, height: int) -> str:
@@ -57,10 +56,18 @@ def render_ground_prompt(item: str, count: int, width: int, height: int) -> str:
     return GROUND_PROMPT_TEMPLATE.format(item=item, count=count, width=width, height=height)
 
 
+class BoxParseError(ValueError):
+    """A grounding answer whose box holds a number no coordinate can be (NaN, infinite, past
+    float range): the reply is broken, not an answer that there is no box."""
+
+
 def _number(v: Any) -> float | None:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         return None
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # an integer past float range, e.g. 400 digits
+        return math.inf
 
 
 def _four(v: Any) -> list[float] | None:
@@ -142,7 +149,7 @@ def _json_values(text: str) -> Iterator[Any]:
 def raw_boxes(text: str) -> tuple[list[tuple[list[float], bool]], str]:
     """The boxes an answer gives, unscaled, with the convention they came in:
     "json" (pixels, 0-1 or 0-1000: the numbers say which), "pairs" (the same) or "bins" (0-999)."""
-    text = _THINKING.sub(" ", text[:MAX_ANSWER_CHARS])  # a reasoning model's numbers are not boxes
+    text = without_reasoning(text[:MAX_ANSWER_CHARS])  # a reasoning model's numbers are not boxes
     for value in _json_values(text):
         found: list[tuple[list[float], bool]] = []
         _collect(value, found)
@@ -153,6 +160,23 @@ def raw_boxes(text: str) -> tuple[list[tuple[list[float], bool]], str]:
         return loc, "bins"
     pairs = [([float(g) for g in m.groups()], False) for m in _PAIR_BOX.finditer(text)]
     return pairs, "pairs"
+
+
+def check_numbers(found: list[tuple[list[float], bool]]) -> None:
+    """Raise `BoxParseError` when a box of `raw_boxes` holds a number that is not finite."""
+    for values, _ in found:
+        if not all(math.isfinite(x) for x in values):
+            shown = ", ".join("NaN" if x != x else f"{x:g}" for x in values)
+            raise BoxParseError(f"a box holds a number that is no coordinate: [{shown}]")
+
+
+def usable(reply: TeacherReply) -> bool:
+    """Whether the current parser reads a grounding reply without a `BoxParseError`."""
+    try:
+        check_numbers(raw_boxes(reply.raw)[0])
+    except BoxParseError:
+        return False
+    return True
 
 
 def _scale(values: np.ndarray, yx: np.ndarray, kind: str, width: int, height: int) -> float:
@@ -172,11 +196,12 @@ def _scale(values: np.ndarray, yx: np.ndarray, kind: str, width: int, height: in
 def parse_boxes(text: str, width: int, height: int, limit: int | None = None) -> np.ndarray:
     """(N, 4) float32 pixel xyxy boxes from a VLM's grounding answer, in its order.
 
-    Non-finite, wrong-arity, reversed and degenerate (under a pixel a side once clipped to the
-    image) boxes are dropped, so are repeats; at most `limit`. Garbage gives (0, 4).
+    Wrong-arity, reversed and degenerate (under a pixel a side once clipped to the image) boxes
+    are dropped, so are repeats; at most `limit`. Garbage gives (0, 4); a box with a number past
+    float range (NaN, inf, 1e400, a 400-digit integer) raises `BoxParseError`.
     """
     found, kind = raw_boxes(text)
-    found = [(v, yx) for v, yx in found if all(math.isfinite(x) for x in v)]
+    check_numbers(found)
     if not found:
         return empty_boxes()
     values = np.array([v for v, _ in found], np.float64)
@@ -226,7 +251,8 @@ class VLMGrounder:
         prompt = render_ground_prompt(item, count, width, height)
         version = f"{GROUND_PROMPT_VERSION}|{item}|{count}"  # the reply cache keys on it
         client = self.vlm.asking(prompt, version, max_tokens=80 + 30 * count)
-        cached = client if self.cache is None else CachedTeacher(client, self.cache)
+        # a stored reply the current parser cannot read is asked again (the server may be fixed)
+        cached = client if self.cache is None else CachedTeacher(client, self.cache, usable)
         return throttled(cached, self.throttle)
 
     def ground(self, frame: Frame, item: str, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +262,10 @@ class VLMGrounder:
         h, w = frame.image.shape[:2]
         n = min(max(int(count), 1), self.max_boxes)
         reply = self.asker(item, n, w, h).ask(frame)
-        boxes = parse_boxes(reply.raw, w, h, n)
+        try:
+            boxes = parse_boxes(reply.raw, w, h, n)
+        except BoxParseError as e:
+            raise TeacherBadReply(f"the grounder's answer is not a box list: {e}") from None
         if not len(boxes):
             said = reply.raw if len(reply.raw) <= 200 else reply.raw[:200] + "..."
             raise NoBox(f"no usable box for {item!r} in the grounder's answer {said!r}")
