@@ -1,6 +1,6 @@
 """Every teacher wait has a bound: dripping bodies, silent servers, long Retry-After, 5xx forever,
 task retries of a stopped day, SIGTERM in a backoff, Ctrl-C in a stalled request, and a key no
-header can carry."""
+header can carry; a Retry-After that is no wait (-5, inf) gets the backoff."""
 
 from __future__ import annotations
 
@@ -343,6 +343,22 @@ def test_ctrl_c_stops_a_backfill_in_a_stalled_request_within_5_s(
                 proc.wait()
     assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
     assert Pool(store).read("daily_metrics").num_rows == 0  # the day is not recorded done
+
+
+@pytest.mark.parametrize("value", ["-5", "-0", "+5", "inf", "-inf", "nan", "1e400", "9" * 400])
+def test_a_retry_after_that_is_no_wait_gets_the_backoff(value: str) -> None:
+    from openai_stub import Error
+
+    from vlmvac.teacher.openai_vlm import retry_after_s
+
+    assert retry_after_s({"retry-after": value}) is None
+    assert retry_after_s({"retry-after-ms": value, "retry-after": "2"}) == 2.0
+    sleeps: list[float] = []
+    limited = Error(429, "Rate limit reached for requests", {"Retry-After": value})
+    with OpenAIStub([limited, limited], default=Reply(GOOD)) as stub:
+        assert _vlm(stub, sleep=sleeps.append).ask(_frames(1)[0]).raw == GOOD
+        assert len(stub.requests) == 3
+    assert sleeps == [1.0, 2.0]  # the backoff, not an immediate retry
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ import base64
 import copy
 import email.utils
 import logging
+import math
 import os
 import re
 import time
@@ -45,6 +46,7 @@ log = logging.getLogger(__name__)
 REDACTED = "[REDACTED]"
 # Not inside a word: "desk-drawer" is an answer, not a key.
 _KEY_LIKE = re.compile(r"(?<![A-Za-z0-9])sk-[A-Za-z0-9_\-*.]{6,}")
+_DELAY = re.compile(r"\d+(\.\d+)?", re.ASCII)
 _RETRY_STATUSES = {408, 409, 429}
 _REFUSED_STATUSES = {401, 403, 404}
 _BAD_REQUEST_STATUSES = {400, 413, 415, 422}
@@ -61,25 +63,33 @@ def png_data_url(image: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
 
 
+def _delay(value: str, unit_s: float) -> float | None:
+    """A header's count of `unit_s` as seconds; None unless digits (a fraction allowed) that
+    give a finite number: no sign, exponent, `inf`, `nan` or `1_000`, as Python's float takes."""
+    if not _DELAY.fullmatch(value.strip()):
+        return None
+    seconds = float(value) * unit_s
+    return seconds if math.isfinite(seconds) else None
+
+
 def retry_after_s(headers: object) -> float | None:
-    """Seconds a response asks us to wait (`retry-after-ms`, `retry-after` seconds or HTTP date)."""
+    """Seconds a response asks us to wait (`retry-after-ms`, `retry-after` seconds or HTTP date).
+
+    None (so the backoff applies) when absent or not a wait: a negative or non-finite number
+    (`-5`, `1e400`, `inf`, `nan`), a signed one, text. A date already past gives 0.
+    """
     get = getattr(headers, "get", None)
     if get is None:
         return None
     ms = get("retry-after-ms")
-    if ms is not None:
-        try:
-            return max(float(ms) / 1000.0, 0.0)
-        except ValueError:
-            pass
+    if ms is not None and (wait := _delay(str(ms), 0.001)) is not None:
+        return wait
     value = get("retry-after")
     if value is None:
         return None
-    try:
-        return max(float(value), 0.0)
-    except ValueError:
-        pass
-    try:
+    if (wait := _delay(str(value), 1.0)) is not None:
+        return wait
+    try:  # not a wait in seconds (-5, 1e400, inf): a date, or nothing
         when = email.utils.parsedate_to_datetime(value)
     except (TypeError, ValueError):
         return None
