@@ -16,6 +16,7 @@ CLEAR_ERRORS = (
     ("vlmvac.pool.images", "MissingImageError"),
     ("vlmvac.sources", "NoFramesDecoded"),
     ("vlmvac.pool.damage", "DamagedPartitionError"),
+    ("vlmvac.embed", "EmbedderError"),
 )
 
 

@@ -13,7 +13,8 @@ error body and headers), `Hang` (answer nothing for a while, then drop the conne
 Grounding requests (the `vlm` grounder's, whose prompt asks for `"boxes"`) are answered from
 `ground` instead, scripted the same way with its own count (default: no box); `ground_requests`
 lists them. `request_image(body)` decodes the image a request sent, for callables that answer
-by picture.
+by picture. Embedding requests get vectors (`stub_vector`), or the i-th gets `embed[i]` (a `Raw`
+or an `Error`); `embed_requests` counts them.
 """
 
 from __future__ import annotations
@@ -99,12 +100,15 @@ class OpenAIStub:
         latency_s: float = 0.0,
         ground: list[Action] | Callable[[int, dict], Action] | None = None,
         ground_default: Action | None = None,
+        embed: list[Action] | None = None,
     ):
         self.script = script if script is not None else []
         self.default = default or Reply("crumbs, suck, 1, gray carpet")
         self.ground = ground if ground is not None else []
         self.ground_default = ground_default or Reply('{"boxes": []}')
         self.ground_requests: list[Recorded] = []
+        self.embed = embed if embed is not None else []
+        self.embed_requests = 0
         self.latency_s = latency_s
         self.requests: list[Recorded] = []
         self.in_flight = 0
@@ -179,12 +183,17 @@ class OpenAIStub:
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
         try:
             if h.path.rstrip("/") == "/v1/embeddings":
-                self._send(h, 200, _embeddings(body))
-                return
-            if h.path.rstrip("/") != "/v1/chat/completions":
+                with self._lock:
+                    k, self.embed_requests = self.embed_requests, self.embed_requests + 1
+                if k >= len(self.embed):
+                    self._send(h, 200, _embeddings(body))
+                    return
+                action = self.embed[k]
+            elif h.path.rstrip("/") != "/v1/chat/completions":
                 self._send(h, 404, {"error": {"message": f"no route {h.path}"}})
                 return
-            action = self._action(index, body, ground)
+            else:
+                action = self._action(index, body, ground)
             if self.latency_s:
                 self._stop.wait(self.latency_s)
             if isinstance(action, Hang):

@@ -146,6 +146,116 @@ def test_a_cached_reply_the_parser_reads_is_not_asked_again(tmp_path: Path) -> N
         assert CachedTeacher(_vlm(stub), cache).ask(frame).raw == "two"  # the new one replaced it
 
 
+# ---------------------------------------------------------------- the OpenAI embedder
+
+TEXTS = ["nails, avoid, 2, wooden floor", "crumbs, suck, 1, gray carpet"]
+
+
+def _items(*vectors) -> bytes:
+    import json
+
+    data = [{"object": "embedding", "index": i, "embedding": v} for i, v in enumerate(vectors)]
+    return json.dumps({"object": "list", "data": data, "model": "m"}).encode()
+
+
+@pytest.mark.parametrize(
+    ("reply", "why"),
+    [
+        (b"<html>oops</html>", "no embeddings"),
+        (b"not json", "no embeddings"),
+        (b'{"object": "list"}', "no embeddings"),
+        (b'{"data": "nope"}', "no embeddings"),
+        (_items([0.1, 0.2]), "1 embeddings, not one per text"),
+        (_items([0.1, 0.2], [0.1, 0.2, 0.3]), r"vectors of lengths \[2, 3\]"),
+        (_items([0.1, 0.2], []), "embedding 1 that is not a list of finite numbers"),
+        (_items([0.1, "x"], [0.1, 0.2]), "embedding 0 that is not"),
+        (_items([0.1, 1e400], [0.1, 0.2]), "embedding 0 that is not"),
+    ],
+)
+def test_an_embeddings_reply_without_usable_vectors_is_one_clear_error(
+    tmp_path: Path, reply: bytes, why: str
+) -> None:
+    from openai_stub import OpenAIStub, Raw
+
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
+
+    ctype = "text/html" if reply.startswith(b"<") else "application/json"
+    with OpenAIStub(embed=[Raw(reply, ctype)]) as stub:
+        e = OpenAIEmbedder(base_url=stub.base_url, api_key="sk-x", cache_dir=tmp_path / "c")
+        with pytest.raises(EmbedderError, match=why) as err:
+            e.embed(TEXTS)
+        assert "\n" not in str(err.value) and stub.base_url in str(err.value)
+        assert not list((tmp_path / "c").rglob("*.json"))  # no vector of that reply is kept
+        assert e.embed(TEXTS).shape == (2, 8)  # the next good reply is used
+        assert stub.embed_requests == 2
+
+
+def test_an_embedder_error_body_is_redacted_like_the_teachers(tmp_path: Path) -> None:
+    from openai_stub import Error, OpenAIStub
+
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
+
+    key = "sk-proj-Zq8v3NnW1rTy5uIo9pAs"
+    with OpenAIStub(embed=[Error(401, "Incorrect API key provided: {api_key}")]) as stub:
+        e = OpenAIEmbedder(base_url=stub.base_url, api_key=key, max_retries=0)
+        with pytest.raises(EmbedderError, match="HTTP 401: .*Incorrect API key") as err:
+            e.embed(TEXTS)
+    assert key not in str(err.value) and "[REDACTED]" in str(err.value)
+    assert err.value.__context__ is None and err.value.__cause__ is None  # nor kept beside it
+
+
+def test_a_garbage_embeddings_reply_stops_the_day_with_nothing_written(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Raw, Reply
+
+    from vlmvac.embed import EmbedderError
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+
+    suck = Reply("crumbs, suck, 1, gray carpet")  # always "ok", so always embedded
+    with OpenAIStub(default=suck, embed=[Raw(b"{}", "application/json")]) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, embedder="openai")
+        with pytest.raises(EmbedderError, match="no embeddings"):
+            Day.run(cfg, 1)
+        pool = Pool(cfg.storage)
+        for table in ("runs", "frames", "experiences", "daily_metrics"):
+            assert pool.read(table).num_rows == 0, table
+        assert not day_done(cfg, 1)
+        assert Day.run(cfg, 1)["failed"] == 0 and day_done(cfg, 1)  # the endpoint came back
+
+
+@pytest.mark.slow
+def test_cli_a_garbage_embeddings_reply_is_one_line_and_exit_1(
+    tmp_path: Path, fresh_prefect_home: Path
+) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from openai_stub import OpenAIStub, Raw, Reply
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_API_URL", "OPENAI_API_KEY")}
+    env["PREFECT_HOME"] = str(fresh_prefect_home)
+    store = tmp_path / "store"
+    suck = Reply("crumbs, suck, 1, gray carpet")
+    with OpenAIStub(default=suck, embed=[Raw(b"<html>oops</html>", "text/html")] * 9) as stub:
+        argv = ["backfill", "--days", "1", "--frames-per-day", "6", "--epochs", "1"]
+        argv += ["--embedder", "openai", "--base", "scratch", "--workers", "1", "--methods"]
+        argv += ["naive", "--teacher", "openai", "--grounder", "simulated", "--gate-threshold"]
+        argv += ["1.0", "--teacher-base-url", stub.base_url, "--storage", str(store)]
+        proc = subprocess.run(
+            [sys.executable, "-m", "flows.cli", *argv],
+            cwd=Path(__file__).resolve().parents[1],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert last.startswith("vlmvac backfill: the embedder") and "no embeddings reply" in last, last
+    assert Pool(store).read("experiences").num_rows == 0
+
+
 # ---------------------------------------------------------------- a dead or refusing teacher
 
 

@@ -379,9 +379,7 @@ def test_the_openai_embedder_has_the_total_deadline_too() -> None:
     import socket
     import threading
 
-    import openai
-
-    from vlmvac.embed import OpenAIEmbedder
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
 
     srv = socket.create_server(("127.0.0.1", 0))
     done = threading.Event()
@@ -406,4 +404,4 @@ def test_the_openai_embedder_has_the_total_deadline_too() -> None:
     finally:
         done.set()
         srv.close()
-    assert isinstance(err, openai.APITimeoutError) and took < 1.5
+    assert isinstance(err, EmbedderError) and "timed out" in str(err) and took < 1.5

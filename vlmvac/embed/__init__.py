@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 from pathlib import Path
@@ -134,12 +135,18 @@ class TfidfEmbedder:
         return l2_normalise(np.log1p(x))
 
 
+class EmbedderError(RuntimeError):
+    """The embedding endpoint failed or answered without usable vectors: the day stops, unwritten."""
+
+
 class OpenAIEmbedder:
     """OpenAI embeddings (text-embedding-3-small, -ada-002, or any compatible endpoint), cached on disk.
 
     Each distinct text is asked once per model: vectors are stored by sha256(model, text) under
     `cache_dir`, so re-runs and backfills never pay twice. The SDK retries 429/5xx with backoff;
-    each request ends within `timeout_s` in all (`vlmvac.deadline`).
+    each request ends within `timeout_s` in all (`vlmvac.deadline`). A failure, or a reply that
+    is not one finite vector of one length per text, raises `EmbedderError` (its text masked as
+    the teacher's) before any vector of that request is cached.
     """
 
     name = "openai"
@@ -195,22 +202,81 @@ class OpenAIEmbedder:
         found: dict[str, list[float]] = {}
         for t in dict.fromkeys(texts):
             hit = self.cache.get(json_key(self.model, t)) if self.cache is not None else None
-            if hit is not None:
-                found[t] = hit
+            if isinstance(hit, list) and hit and all(_number(x) for x in hit):
+                found[t] = hit  # anything else there is not a vector: asked again
         todo = [t for t in dict.fromkeys(texts) if t not in found]
         for i in range(0, len(todo), self.batch_size):
             batch = todo[i : i + self.batch_size]
-            resp = self.client.embeddings.create(model=self.model, input=batch)
-            self.requests += 1
-            for t, item in zip(batch, sorted(resp.data, key=lambda d: d.index)):
-                found[t] = list(item.embedding)
+            vectors = self._ask(batch)
+            for t, vec in zip(batch, vectors):
+                found[t] = vec
                 if self.cache is not None:
-                    self.cache.put(json_key(self.model, t), found[t])
+                    self.cache.put(json_key(self.model, t), vec)
         if not texts:
             return np.zeros((0, self.dim), np.float32)
+        if len({len(found[t]) for t in texts}) > 1:  # a cache of another model of this name
+            dims = sorted({len(found[t]) for t in texts})
+            raise EmbedderError(f"{self._where()}: vectors of lengths {dims} for one model")
         out = l2_normalise(np.asarray([found[t] for t in texts], np.float32))
         self.dim = out.shape[1]
         return out
+
+    def _where(self) -> str:
+        return f"the embedder {self.model} at {self.client.base_url}"
+
+    def _ask(self, batch: list[str]) -> list[list[float]]:
+        """One vector per text of `batch`, in order; EmbedderError unless the reply has them."""
+        import openai
+
+        from vlmvac.teacher.openai_vlm import redact
+
+        why = ""
+        try:
+            resp = self.client.embeddings.create(model=self.model, input=batch)
+        except openai.APIStatusError as e:
+            why = f"HTTP {e.status_code}: {redact(str(e.message), self.client.api_key)}"
+        except openai.APITimeoutError:
+            why = "timed out (deadline on the request)"
+        except openai.OpenAIError as e:
+            why = f"{type(e).__name__}: {redact(str(e), self.client.api_key)}"
+        except (AttributeError, TypeError, ValueError) as e:  # a 200 the SDK cannot read
+            why = f"a 200 that is no embeddings reply ({redact(str(e), self.client.api_key)[:120]})"
+        if why:
+            # raised outside the except block: the SDK's error, which may quote the key, is not
+            # kept as the context
+            raise EmbedderError(f"{self._where()}: {why}")
+        self.requests += 1
+        vectors = _vectors(resp, len(batch))
+        if isinstance(vectors, str):
+            raise EmbedderError(f"{self._where()}: a 200 with {vectors} for {len(batch)} texts")
+        return vectors
+
+
+def _field(obj: object, name: str) -> Any:
+    return obj.get(name) if isinstance(obj, dict) else getattr(obj, name, None)
+
+
+def _number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _vectors(resp: object, n: int) -> list[list[float]] | str:
+    """The `n` vectors of an embeddings reply in input order, or what is wrong with it."""
+    data = _field(resp, "data")
+    if not isinstance(data, list):
+        return "no embeddings"
+    at = {_field(d, "index"): _field(d, "embedding") for d in data}
+    if len(data) != n or set(at) != set(range(n)):
+        return f"{len(data)} embeddings, not one per text at indexes 0 to {n - 1}"
+    out: list[list[float]] = []
+    for i in range(n):
+        vec = at[i]
+        if not isinstance(vec, list) or not vec or not all(_number(x) for x in vec):
+            return f"an embedding {i} that is not a list of finite numbers"
+        out.append([float(x) for x in vec])
+    if len({len(v) for v in out}) > 1:
+        return f"vectors of lengths {sorted({len(v) for v in out})}"
+    return out
 
 
 class AnswerEmbedder:
