@@ -142,6 +142,14 @@ def checked_config(args: argparse.Namespace) -> None:
             f"argument --{name}: {getattr(cfg, name)} needs a key: set OPENAI_API_KEY, or "
             "--teacher-api-key-secret, or --teacher-base-url for a local server"
         )
+    users = _backends().key_users(cfg)
+    if "grounder" in users and "teacher" not in users and not cfg.teacher_base_url:
+        # never OpenAI's endpoint (and bill) by default for a teacher that asks no endpoint
+        args.parser.error(
+            f"argument --grounder: {cfg.grounder} asks the teacher's endpoint, which the "
+            f"{cfg.teacher} teacher does not have: give --teacher-base-url (e.g. "
+            "http://localhost:11434/v1, or https://api.openai.com/v1 for OpenAI's)"
+        )
     if hasattr(args, "cron"):
         _check_cron(args)
     if getattr(args, "dask_address", None):

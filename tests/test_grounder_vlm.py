@@ -466,3 +466,24 @@ def test_the_vlm_grounder_without_a_key_or_endpoint_is_refused(tmp_path, capsys,
         main(["backfill", "--grounder", "vlm", "--storage", str(tmp_path / "s")])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "argument --grounder: vlm needs a key" in err, err
+
+
+def test_the_vlm_grounder_of_the_simulated_teacher_needs_an_endpoint(tmp_path, capsys, monkeypatch):
+    """Not OpenAI's by default: the simulated teacher asks no endpoint, so the user names one."""
+    from flows.cli import build_parser, main
+    from flows.options import checked_config
+
+    monkeypatch.setenv("OPENAI_API_KEY", KEY)
+    with pytest.raises(SystemExit) as e:
+        main(["backfill", "--grounder", "vlm", "--storage", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1, err
+    assert "argument --grounder: vlm asks the teacher's endpoint" in err
+    assert "give --teacher-base-url" in err and KEY not in err
+    assert not (tmp_path / "s").exists()
+    for given in (["--teacher-base-url", "http://127.0.0.1:9/v1"], ["--teacher", "openai"]):
+        args = build_parser().parse_args(
+            ["backfill", "--grounder", "vlm", *given, "--storage", str(tmp_path / "s")]
+        )
+        checked_config(args)
+        assert args.config.grounder == "vlm"
