@@ -131,6 +131,38 @@ def test_a_grounding_reply_past_float_range_fails_the_frame_and_is_asked_again(
     assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
 
 
+def test_a_day_failed_by_the_parser_finishes_from_the_cache_once_the_parser_is_fixed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+    from vlmvac.teacher import vlm_ground
+
+    real = vlm_ground.parse_boxes
+
+    def old_parser(text: str, *a, **kw):  # a parser that could not read Qwen's bbox_2d
+        if "bbox_2d" in text:
+            raise vlm_ground.BoxParseError("no coordinate (an old parser)")
+        return real(text, *a, **kw)
+
+    qwen = Reply('[{"bbox_2d": [1, 1, 8, 8]}]')
+    with OpenAIStub(
+        default=Reply(GOOD), ground=[qwen, qwen], ground_default=Reply('{"boxes": [[1, 1, 8, 8]]}')
+    ) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        monkeypatch.setattr(vlm_ground, "parse_boxes", old_parser)
+        assert Day.run(cfg, 1)["failed"] == 2 and not day_done(cfg, 1)
+        monkeypatch.setattr(vlm_ground, "parse_boxes", real)  # the parser is fixed
+        asked = len(stub.requests)
+        row = Day.run(cfg, 1)
+        assert len(stub.requests) == asked  # both answers, and both boxes, from the cache
+        assert row["failed"] == 0 and day_done(cfg, 1)
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
+
+
 def test_a_cached_reply_the_parser_reads_is_not_asked_again(tmp_path: Path) -> None:
     from openai_stub import OpenAIStub, Reply
 
