@@ -265,7 +265,7 @@ def _vectors(resp: object, n: int) -> list[list[float]] | str:
     data = _field(resp, "data")
     if not isinstance(data, list):
         return "no embeddings"
-    at = {_field(d, "index"): _field(d, "embedding") for d in data}
+    at = {i: _field(d, "embedding") for d in data if isinstance(i := _field(d, "index"), int)}
     if len(data) != n or set(at) != set(range(n)):
         return f"{len(data)} embeddings, not one per text at indexes 0 to {n - 1}"
     out: list[list[float]] = []

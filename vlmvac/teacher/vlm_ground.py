@@ -173,7 +173,7 @@ def check_numbers(found: list[tuple[list[float], bool]]) -> None:
 def usable(reply: TeacherReply) -> bool:
     """Whether the current parser reads a grounding reply without a `BoxParseError`."""
     try:
-        check_numbers(raw_boxes(reply.raw)[0])
+        parse_boxes(reply.raw, 1, 1)  # the image size scales boxes, it never breaks a reply
     except BoxParseError:
         return False
     return True
