@@ -1,5 +1,5 @@
-"""A teacher that lies, refuses or dies (issue 11): parse errors, the breaker, failed days and the
-reply cache."""
+"""A teacher that lies, refuses or dies (issue 11): parse errors, reasoning text, box numbers past
+float range, the breaker, failed days and the reply cache."""
 
 from __future__ import annotations
 
@@ -60,6 +60,233 @@ def test_an_oversized_reply_is_recorded_as_parse_error_not_ok() -> None:
     [res] = query_frames([frame], Chatty(), SimulatedGrounder(), concurrency=1)
     assert res.status == "parse_error" and res.label is None and "limit" in res.error
     assert parse_answer("nail, avoid, 1, " + "wooden floor").floor == "wooden floor"  # still fine
+
+
+@pytest.mark.parametrize(
+    "reply",
+    [
+        "<think> I see nails, avoid, 2, wooden floor ...",  # cut at max_tokens mid-thought
+        "<think>nails, avoid, 2, wooden floor</think>\n   ",
+        "nails, avoid, 2, wooden floor</think>",  # the opening tag was in the prompt
+    ],
+)
+def test_reasoning_text_is_never_an_answer(reply: str) -> None:
+    with pytest.raises(AnswerParseError, match="no answer besides the reasoning"):
+        parse_answer(reply)
+
+
+def test_the_answer_after_the_reasoning_is_read() -> None:
+    answer = parse_answer("<think>nails, avoid, 2, wooden floor?</think>\ncrumbs, suck, 1, carpet")
+    assert (answer.item, answer.action, answer.count) == ("crumbs", "suck", 1)
+
+
+def test_an_unclosed_reasoning_block_leaves_no_box() -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import OpenAIVLM, VLMGrounder
+
+    frames = _frames(2)
+    cut = "<think> the box is [1, 1, 8, 8] ... or (1,1),(8,8) maybe, let me look again at"
+    with OpenAIStub(
+        [Reply("<think> I see nails, avoid, 2, wooden floor, so"), Reply(GOOD)],
+        ground=[Reply(cut)],
+    ) as stub:
+        vlm = OpenAIVLM("m", base_url=stub.base_url, timeout_s=5.0)
+        res = query_frames(frames, vlm, VLMGrounder(vlm), concurrency=1)
+    assert [r.status for r in res] == ["parse_error", "no_box"]
+    assert res[0].label is None and len(res[1].label.boxes) == 0
+
+
+HUGE = "1" + "0" * 400  # past float range: float() of it raises OverflowError
+
+
+def test_a_grounding_reply_past_float_range_fails_the_frame_and_is_asked_again(
+    tmp_path: Path,
+) -> None:
+    """The broken reply is kept in teacher_cache/ as data: a re-run re-parses it, and asks again
+    when it still does not parse; the re-asked frames replace their rows, never add to them."""
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+
+    broken = Reply(f'{{"boxes": [[{HUGE}, 1, 8, 8]]}}')
+    with OpenAIStub(
+        default=Reply(GOOD),
+        ground=[broken, broken],
+        ground_default=Reply('{"boxes": [[1, 1, 8, 8]]}'),
+    ) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        row = Day.run(cfg, 1)
+        assert (row["failed"], row["frames"]) == (2, 6) and not day_done(cfg, 1)
+        failed = [
+            e for e in Pool(cfg.storage).read("experiences").to_pylist() if e["status"] == "failed"
+        ]
+        assert len(failed) == 2 and all("no coordinate" in e["error"] for e in failed)
+        asked, grounded = len(stub.requests), len(stub.ground_requests)
+        row = Day.run(cfg, 1)  # the server is fixed: the 2 broken replies are asked again
+        assert len(stub.ground_requests) - grounded == 2
+        assert len(stub.requests) - asked == 2  # the teacher's answers came from the cache
+        assert row["failed"] == 0 and day_done(cfg, 1)
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
+
+
+def test_a_day_failed_by_the_parser_finishes_from_the_cache_once_the_parser_is_fixed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+    from vlmvac.teacher import vlm_ground
+
+    real = vlm_ground.parse_boxes
+
+    def old_parser(text: str, *a, **kw):  # a parser that could not read Qwen's bbox_2d
+        if "bbox_2d" in text:
+            raise vlm_ground.BoxParseError("no coordinate (an old parser)")
+        return real(text, *a, **kw)
+
+    qwen = Reply('[{"bbox_2d": [1, 1, 8, 8]}]')
+    with OpenAIStub(
+        default=Reply(GOOD), ground=[qwen, qwen], ground_default=Reply('{"boxes": [[1, 1, 8, 8]]}')
+    ) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, grounder="vlm", teacher_concurrency=1)
+        monkeypatch.setattr(vlm_ground, "parse_boxes", old_parser)
+        assert Day.run(cfg, 1)["failed"] == 2 and not day_done(cfg, 1)
+        monkeypatch.setattr(vlm_ground, "parse_boxes", real)  # the parser is fixed
+        asked = len(stub.requests)
+        row = Day.run(cfg, 1)
+        assert len(stub.requests) == asked  # both answers, and both boxes, from the cache
+        assert row["failed"] == 0 and day_done(cfg, 1)
+    exp = Pool(cfg.storage).read("experiences").to_pylist()
+    assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
+
+
+def test_a_cached_reply_the_parser_reads_is_not_asked_again(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Reply
+
+    from vlmvac.teacher import CachedTeacher, ReplyCache
+
+    cache, frame = ReplyCache(tmp_path / "cache"), _frames(1)[0]
+    with OpenAIStub([Reply("one"), Reply("two")], default=Reply("three")) as stub:
+        fussy = CachedTeacher(_vlm(stub), cache, usable=lambda r: r.raw != "one")
+        assert fussy.ask(frame).raw == "one"  # a fresh reply is returned (and kept) as is
+        assert fussy.ask(frame).raw == "two" and len(stub.requests) == 2  # the kept one re-asked
+        hit = fussy.ask(frame)
+        assert hit.raw == "two" and hit.cached and len(stub.requests) == 2
+        assert CachedTeacher(_vlm(stub), cache).ask(frame).raw == "two"  # the new one replaced it
+
+
+# ---------------------------------------------------------------- the OpenAI embedder
+
+TEXTS = ["nails, avoid, 2, wooden floor", "crumbs, suck, 1, gray carpet"]
+
+
+def _items(*vectors) -> bytes:
+    import json
+
+    data = [{"object": "embedding", "index": i, "embedding": v} for i, v in enumerate(vectors)]
+    return json.dumps({"object": "list", "data": data, "model": "m"}).encode()
+
+
+@pytest.mark.parametrize(
+    ("reply", "why"),
+    [
+        (b"<html>oops</html>", "no embeddings"),
+        (b"not json", "no embeddings"),
+        (b'{"object": "list"}', "no embeddings"),
+        (b'{"data": "nope"}', "no embeddings"),
+        (_items([0.1, 0.2]), "1 embeddings, not one per text"),
+        (_items([0.1, 0.2], [0.1, 0.2, 0.3]), r"vectors of lengths \[2, 3\]"),
+        (_items([0.1, 0.2], []), "embedding 1 that is not a list of finite numbers"),
+        (_items([0.1, "x"], [0.1, 0.2]), "embedding 0 that is not"),
+        (_items([0.1, 1e400], [0.1, 0.2]), "embedding 0 that is not"),
+    ],
+)
+def test_an_embeddings_reply_without_usable_vectors_is_one_clear_error(
+    tmp_path: Path, reply: bytes, why: str
+) -> None:
+    from openai_stub import OpenAIStub, Raw
+
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
+
+    ctype = "text/html" if reply.startswith(b"<") else "application/json"
+    with OpenAIStub(embed=[Raw(reply, ctype)]) as stub:
+        e = OpenAIEmbedder(base_url=stub.base_url, api_key="sk-x", cache_dir=tmp_path / "c")
+        with pytest.raises(EmbedderError, match=why) as err:
+            e.embed(TEXTS)
+        assert "\n" not in str(err.value) and stub.base_url in str(err.value)
+        assert not list((tmp_path / "c").rglob("*.json"))  # no vector of that reply is kept
+        assert e.embed(TEXTS).shape == (2, 8)  # the next good reply is used
+        assert stub.embed_requests == 2
+
+
+def test_an_embedder_error_body_is_redacted_like_the_teachers(tmp_path: Path) -> None:
+    from openai_stub import Error, OpenAIStub
+
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
+
+    key = "sk-proj-Zq8v3NnW1rTy5uIo9pAs"
+    with OpenAIStub(embed=[Error(401, "Incorrect API key provided: {api_key}")]) as stub:
+        e = OpenAIEmbedder(base_url=stub.base_url, api_key=key, max_retries=0)
+        with pytest.raises(EmbedderError, match="HTTP 401: .*Incorrect API key") as err:
+            e.embed(TEXTS)
+    assert key not in str(err.value) and "[REDACTED]" in str(err.value)
+    assert err.value.__context__ is None and err.value.__cause__ is None  # nor kept beside it
+
+
+def test_a_garbage_embeddings_reply_stops_the_day_with_nothing_written(tmp_path: Path) -> None:
+    from openai_stub import OpenAIStub, Raw, Reply
+
+    from vlmvac.embed import EmbedderError
+    from vlmvac.pipeline.day import Day
+    from vlmvac.pipeline.runs import day_done
+
+    suck = Reply("crumbs, suck, 1, gray carpet")  # always "ok", so always embedded
+    with OpenAIStub(default=suck, embed=[Raw(b"{}", "application/json")]) as stub:
+        cfg = teacher_cfg(tmp_path, stub.base_url, embedder="openai")
+        with pytest.raises(EmbedderError, match="no embeddings"):
+            Day.run(cfg, 1)
+        pool = Pool(cfg.storage)
+        for table in ("runs", "frames", "experiences", "daily_metrics"):
+            assert pool.read(table).num_rows == 0, table
+        assert not day_done(cfg, 1)
+        assert Day.run(cfg, 1)["failed"] == 0 and day_done(cfg, 1)  # the endpoint came back
+
+
+@pytest.mark.slow
+def test_cli_a_garbage_embeddings_reply_is_one_line_and_exit_1(
+    tmp_path: Path, fresh_prefect_home: Path
+) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from openai_stub import OpenAIStub, Raw, Reply
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_API_URL", "OPENAI_API_KEY")}
+    env["PREFECT_HOME"] = str(fresh_prefect_home)
+    store = tmp_path / "store"
+    suck = Reply("crumbs, suck, 1, gray carpet")
+    with OpenAIStub(default=suck, embed=[Raw(b"<html>oops</html>", "text/html")] * 9) as stub:
+        argv = ["backfill", "--days", "1", "--frames-per-day", "6", "--epochs", "1"]
+        argv += ["--embedder", "openai", "--base", "scratch", "--workers", "1", "--methods"]
+        argv += ["naive", "--teacher", "openai", "--grounder", "simulated", "--gate-threshold"]
+        argv += ["1.0", "--teacher-base-url", stub.base_url, "--storage", str(store)]
+        proc = subprocess.run(
+            [sys.executable, "-m", "flows.cli", *argv],
+            cwd=Path(__file__).resolve().parents[1],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert last.startswith("vlmvac backfill: the embedder") and "no embeddings reply" in last, last
+    assert Pool(store).read("experiences").num_rows == 0
 
 
 # ---------------------------------------------------------------- a dead or refusing teacher

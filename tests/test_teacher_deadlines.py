@@ -1,5 +1,6 @@
 """Every teacher wait has a bound: dripping bodies, silent servers, long Retry-After, 5xx forever,
-task retries of a stopped day, SIGTERM in a backoff, and a key no header can carry."""
+task retries of a stopped day, SIGTERM in a backoff, Ctrl-C in a stalled request, and a key no
+header can carry; a Retry-After that is no wait (-5, inf) gets the backoff."""
 
 from __future__ import annotations
 
@@ -296,6 +297,70 @@ def test_sigterm_stops_a_backfill_in_a_backoff_within_5_s(
     assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a test run in the background ignores it
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("times", [1, 2])
+def test_ctrl_c_stops_a_backfill_in_a_stalled_request_within_5_s(
+    tmp_path: Path, fresh_prefect_home: Path, times: int
+) -> None:
+    from vlmvac.pool import Pool
+
+    env = {k: v for k, v in os.environ.items() if k not in ("PREFECT_API_URL", "OPENAI_API_KEY")}
+    env["PREFECT_HOME"] = str(fresh_prefect_home)
+    store = tmp_path / "store"
+    with OpenAIStub(default=Hang(120)) as stub:  # accepts, never answers
+        argv = ["backfill", "--days", "1", "--frames-per-day", "8", "--epochs", "1"]
+        argv += ["--embedder", "tfidf", "--base", "scratch", "--workers", "1", "--methods"]
+        argv += ["naive", "--teacher", "openai", "--grounder", "simulated"]
+        argv += ["--teacher-base-url", stub.base_url, "--storage", str(store)]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "flows.cli", *argv],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_default_sigint,
+        )
+        try:
+            t0 = time.monotonic()
+            while not stub.requests and proc.poll() is None and time.monotonic() - t0 < 240:
+                time.sleep(0.05)
+            assert stub.requests, f"no teacher request: {proc.poll()}"
+            time.sleep(1.0)
+            sent = time.monotonic()
+            for _ in range(times):
+                proc.send_signal(signal.SIGINT)
+                time.sleep(0.2)
+            proc.wait(timeout=60)
+            took = time.monotonic() - sent
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
+    assert Pool(store).read("daily_metrics").num_rows == 0  # the day is not recorded done
+
+
+@pytest.mark.parametrize("value", ["-5", "-0", "+5", "inf", "-inf", "nan", "1e400", "9" * 400])
+def test_a_retry_after_that_is_no_wait_gets_the_backoff(value: str) -> None:
+    from openai_stub import Error
+
+    from vlmvac.teacher.openai_vlm import retry_after_s
+
+    assert retry_after_s({"retry-after": value}) is None
+    assert retry_after_s({"retry-after-ms": value, "retry-after": "2"}) == 2.0
+    sleeps: list[float] = []
+    limited = Error(429, "Rate limit reached for requests", {"Retry-After": value})
+    with OpenAIStub([limited, limited], default=Reply(GOOD)) as stub:
+        assert _vlm(stub, sleep=sleeps.append).ask(_frames(1)[0]).raw == GOOD
+        assert len(stub.requests) == 3
+    assert sleeps == [1.0, 2.0]  # the backoff, not an immediate retry
+
+
 @pytest.mark.slow
 def test_a_retry_after_that_fits_the_bound_but_not_what_is_left_fails_only_the_frame() -> None:
     from vlmvac.teacher import TeacherRateLimited
@@ -314,9 +379,7 @@ def test_the_openai_embedder_has_the_total_deadline_too() -> None:
     import socket
     import threading
 
-    import openai
-
-    from vlmvac.embed import OpenAIEmbedder
+    from vlmvac.embed import EmbedderError, OpenAIEmbedder
 
     srv = socket.create_server(("127.0.0.1", 0))
     done = threading.Event()
@@ -341,4 +404,4 @@ def test_the_openai_embedder_has_the_total_deadline_too() -> None:
     finally:
         done.set()
         srv.close()
-    assert isinstance(err, openai.APITimeoutError) and took < 1.5
+    assert isinstance(err, EmbedderError) and "timed out" in str(err) and took < 1.5

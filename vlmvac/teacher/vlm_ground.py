@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from vlmvac.teacher.base import AmbiguousBoxFormat, NoBox, Teacher
+from vlmvac.teacher.base import AmbiguousBoxFormat, NoBox, Teacher, TeacherBadReply, TeacherReply
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache
-from vlmvac.teacher.parse import NONE_ITEM, normalise_item
+from vlmvac.teacher.parse import NONE_ITEM, normalise_item, without_reasoning
 from vlmvac.teacher.throttle import Throttle, throttled
 from vlmvac.types import Frame, empty_boxes
 
@@ -133,7 +133,6 @@ _PAIR_BOX = re.compile(
 )
 _LOC_BOX = re.compile(r"<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>\s*<loc_(\d+)>")
 _FENCE = re.compile(r"```(?:json|JSON)?\s*(.*?)```", re.DOTALL)
-_THINKING = re.compile(r"<think>.*?</think>", re.DOTALL | re.IGNORECASE)
 _WARNED: set[str] = set()  # runs told that their answers are ambiguous
 _WARNED_LOCK = threading.Lock()
 
@@ -141,6 +140,11 @@ _WARNED_LOCK = threading.Lock()
 def render_ground_prompt(item: str, count: int, width: int, height: int) -> str:
     """The grounding question for `item` (at most `count` boxes) in a width x height image."""
     return GROUND_PROMPT_TEMPLATE.format(item=item, count=count, width=width, height=height)
+
+
+class BoxParseError(ValueError):
+    """A grounding answer whose box holds a number no coordinate can be (NaN, infinite, past
+    float range): the reply is broken, not an answer that there is no box."""
 
 
 def smart_resize(height: int, width: int) -> tuple[int, int]:
@@ -161,7 +165,10 @@ def smart_resize(height: int, width: int) -> tuple[int, int]:
 def _number(v: Any) -> float | None:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         return None
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # an integer past float range, e.g. 400 digits
+        return math.inf
 
 
 def _four(v: Any) -> list[float] | None:
@@ -243,7 +250,7 @@ def _json_values(text: str) -> Iterator[Any]:
 def raw_boxes(text: str) -> list[tuple[list[float], str]]:
     """The boxes an answer gives, unscaled, each with where it came from: the JSON key it was
     under ("" for none, "named" for coordinate names), "loc" (Florence-2 tokens) or "pair"."""
-    text = _THINKING.sub(" ", text[:MAX_ANSWER_CHARS])  # a reasoning model's numbers are not boxes
+    text = without_reasoning(text[:MAX_ANSWER_CHARS])  # a reasoning model's numbers are not boxes
     for value in _json_values(text):
         found: list[tuple[list[float], str]] = []
         _collect(value, found)
@@ -253,6 +260,23 @@ def raw_boxes(text: str) -> list[tuple[list[float], str]]:
     if loc:
         return loc
     return [([float(g) for g in m.groups()], "pair") for m in _PAIR_BOX.finditer(text)]
+
+
+def check_numbers(found: list[tuple[list[float], str]]) -> None:
+    """Raise `BoxParseError` when a box of `raw_boxes` holds a number that is not finite."""
+    for values, _ in found:
+        if not all(math.isfinite(x) for x in values):
+            shown = ", ".join("NaN" if x != x else f"{x:g}" for x in values)
+            raise BoxParseError(f"a box holds a number that is no coordinate: [{shown}]")
+
+
+def usable(reply: TeacherReply) -> bool:
+    """Whether the current parser reads a grounding reply without a `BoxParseError`."""
+    try:
+        check_numbers(raw_boxes(reply.raw))  # the format and image size never break a reply
+    except BoxParseError:
+        return False
+    return True
 
 
 def _pixels(
@@ -332,12 +356,14 @@ def parse_boxes(
     """(N, 4) float32 pixel xyxy boxes from a VLM's grounding answer, in its order, its numbers
     read as `box_format` (a name of BOX_FORMATS) says.
 
-    Non-finite, wrong-arity, reversed and degenerate (under a pixel a side once clipped to the
-    image) boxes are dropped, so are repeats; at most `limit`. Garbage gives (0, 4). Under
-    `auto`, an answer whose readings give different boxes raises `AmbiguousBoxFormat`.
+    Wrong-arity, reversed and degenerate (under a pixel a side once clipped to the image) boxes
+    are dropped, so are repeats; at most `limit`. Garbage gives (0, 4); a box with a number past
+    float range (NaN, inf, 1e400, a 400-digit integer) raises `BoxParseError`. Under `auto`, an
+    answer whose readings give different boxes raises `AmbiguousBoxFormat`.
     """
     fmt = BOX_FORMATS[box_format]
-    found = [(v, key) for v, key in raw_boxes(text) if all(math.isfinite(x) for x in v)]
+    found = raw_boxes(text)
+    check_numbers(found)
     if not found:
         return empty_boxes()
     if fmt.space == "auto":
@@ -394,7 +420,8 @@ class VLMGrounder:
         prompt = render_ground_prompt(item, count, width, height)
         version = f"{GROUND_PROMPT_VERSION}|{item}|{count}"  # the reply cache keys on it
         client = self.vlm.asking(prompt, version, max_tokens=80 + 30 * count)
-        cached = client if self.cache is None else CachedTeacher(client, self.cache)
+        # a stored reply the current parser cannot read is asked again (the server may be fixed)
+        cached = client if self.cache is None else CachedTeacher(client, self.cache, usable)
         return throttled(cached, self.throttle)
 
     def ground(self, frame: Frame, item: str, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -410,6 +437,8 @@ class VLMGrounder:
         except AmbiguousBoxFormat as e:
             self._warn_once(frame, e)
             raise AmbiguousBoxFormat(f"{e} (the grounder's answer {said!r})", e.readings) from None
+        except BoxParseError as e:
+            raise TeacherBadReply(f"the grounder's answer is not a box list: {e}") from None
         if not len(boxes):
             raise NoBox(f"no usable box for {item!r} in the grounder's answer {said!r}")
         return boxes, np.ones(len(boxes), np.float32)
