@@ -406,3 +406,15 @@ def test_query_frames_shows_progress(capsys) -> None:
     query_frames(world_frames(3), SimulatedVLM(), SimulatedGrounder(), progress=True)
     err = capsys.readouterr().err  # the bar is drawn, then cleared (leave=False): no lines left
     assert "teacher:" in err and "/3" in err
+
+
+def test_a_results_status_is_a_type_that_knows_what_was_asked():
+    from vlmvac.teacher.base import Status, TeacherResult
+
+    r = TeacherResult("f", "no_box")
+    assert r.status is Status.NO_BOX and r.status == "no_box" and str(r.status) == "no_box"
+    assert {s for s in Status if s.asked} == {Status.OK, Status.PARSE_ERROR, Status.NO_BOX}
+    with pytest.raises(ValueError):
+        TeacherResult("f", "okay")
+    failed = TeacherResult("f", Status.OK).failed_with(TimeoutError(), "late")
+    assert failed.status is Status.FAILED and failed.error_kind == "TimeoutError"

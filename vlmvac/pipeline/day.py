@@ -36,7 +36,7 @@ from vlmvac.replay.trust import TrustAll
 from vlmvac.sources import NoFramesDecoded
 from vlmvac.sources.world import home_for, make_frames
 from vlmvac.student import checkpoint_path, load_student, make_student, save_student
-from vlmvac.teacher.base import TeacherResult, unavailable
+from vlmvac.teacher.base import Status, TeacherResult, unavailable
 from vlmvac.teacher.query import query_frames
 from vlmvac.types import Detections, Frame
 
@@ -252,11 +252,11 @@ class Day:
             audits=len(audit_ids),
             frames=len(ing.frames),
             skipped=len(ing.skipped),
-            queries=sum(s in ("ok", "parse_error", "no_box") for s in statuses),
-            deferred=statuses.count("deferred"),
-            parse_errors=statuses.count("parse_error"),
-            failed=statuses.count("failed"),
-            ungrounded=statuses.count("no_box"),
+            queries=sum(s.asked for s in statuses),
+            deferred=statuses.count(Status.DEFERRED),
+            parse_errors=statuses.count(Status.PARSE_ERROR),
+            failed=statuses.count(Status.FAILED),
+            ungrounded=statuses.count(Status.NO_BOX),
         )
 
     def _embed(self, results: list[TeacherResult]) -> list[np.ndarray | None]:
@@ -266,7 +266,7 @@ class Day:
         """
         texts = [
             answer_text(r.label.item, r.label.action, r.label.count, r.label.floor)
-            if r.status == "ok"
+            if r.status is Status.OK
             else None
             for r in results
         ]
@@ -290,7 +290,9 @@ class Day:
             m = prf1(dets, [ing.frames[i].truth for i in index.values()], conf=threshold)
             out.f1, out.precision, out.recall = m.f1, m.precision, m.recall
         ok = [
-            r for r in results if r.status == "ok" and r.label is not None and r.frame_id in index
+            r
+            for r in results
+            if r.status is Status.OK and r.label is not None and r.frame_id in index
         ]
         if ok:
             # Queried frames are all labelled; confident ones only as an audit sample, so they
@@ -312,7 +314,9 @@ class Day:
         """
         cfg, pool, strategy = self.cfg, self.backends.pool, self.backends.strategy
         exps = pool.read("experiences", run_id=cfg.run_id).to_pylist()
-        found = [r for r in exps if r["day"] <= self.day and r["status"] == "ok" and not r["audit"]]
+        found = [
+            r for r in exps if r["day"] <= self.day and r["status"] == Status.OK and not r["audit"]
+        ]
         found = self._trusted(found)
         spread = getattr(strategy, "needs_uncertainty", False)
         cands = Candidates(
@@ -443,7 +447,10 @@ class Day:
         if not ing.has_truth or not truth:
             return empty_columns()
         found = self.backends.pool.read("experiences", run_id=self.cfg.run_id, day=self.day)
-        scored = ("ok", "no_box", "parse_error")
-        found = [r for r in found.to_pylist() if r["status"] in scored and r["frame_id"] in truth]
-        labels = [rows.label_from_row(r) if r["status"] != "parse_error" else None for r in found]
+        found = [
+            r for r in found.to_pylist() if Status(r["status"]).asked and r["frame_id"] in truth
+        ]
+        labels = [
+            None if r["status"] == Status.PARSE_ERROR else rows.label_from_row(r) for r in found
+        ]
         return teacher_scorecard(labels, [truth[r["frame_id"]] for r in found]).columns()

@@ -158,8 +158,6 @@ TABLES: dict[str, pa.Schema] = {
     "cluster_eval": CLUSTER_EVAL,
 }
 
-EXPERIENCE_STATUSES = ("ok", "parse_error", "no_box", "deferred", "failed")
-
 
 class SchemaError(ValueError):
     """Rows that do not fit a pool table's schema; the message names the table and column."""

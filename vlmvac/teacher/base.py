@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -104,6 +105,24 @@ OVER_BUDGET = "over_budget"
 GROUNDING = "grounding"
 
 
+class Status(str, Enum):
+    """What became of one frame's question; a str, stored as its value (`experiences.status`)."""
+
+    OK = "ok"
+    PARSE_ERROR = "parse_error"  # the teacher answered, but not in the format asked
+    NO_BOX = "no_box"  # an item to avoid, and no usable box for it
+    DEFERRED = "deferred"  # over the day's budget: asked another day
+    FAILED = "failed"  # not answered (the endpoint, the breaker, a stopped day)
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def asked(self) -> bool:
+        """Whether the teacher answered: one of the day's queries."""
+        return self in (Status.OK, Status.PARSE_ERROR, Status.NO_BOX)
+
+
 @dataclass
 class TeacherResult:
     """What asking the teacher about one frame gave: a label, or why there is none.
@@ -114,7 +133,7 @@ class TeacherResult:
     """
 
     frame_id: str
-    status: str  # "ok" | "parse_error" | "no_box" | "deferred" | "failed"
+    status: Status  # a plain string is taken as its Status
     raw: str = ""
     label: Label | None = None
     error: str = ""
@@ -127,9 +146,12 @@ class TeacherResult:
     error_kind: str = ""
     transient: bool = False
 
+    def __post_init__(self) -> None:
+        self.status = Status(self.status)
+
     def failed_with(self, e: BaseException, error: str, kind: str = "") -> TeacherResult:
         """This result marked failed by `e` (`kind`: its class name unless given)."""
-        self.status, self.error = "failed", error
+        self.status, self.error = Status.FAILED, error
         self.error_kind = kind or type(e).__name__
         self.transient = isinstance(e, TRANSIENT_ERRORS)
         return self
@@ -143,8 +165,8 @@ def unavailable(results: Sequence[TeacherResult], limit: float, what: str) -> No
     once would only ask a dead endpoint the same again; a later run asks the day again.
     `what` names the day in the message ("RUN day N").
     """
-    failed = [r for r in results if r.status == "failed"]
-    asked = sum(r.status != "deferred" for r in results)
+    failed = [r for r in results if r.status is Status.FAILED]
+    asked = sum(r.status is not Status.DEFERRED for r in results)
     over = len(failed) > (limit * asked if limit < 1 else limit)
     stops = {e.__name__ for e in STOP_ERRORS}
     waits = any(r.error_kind in stops for r in failed)

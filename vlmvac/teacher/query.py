@@ -7,6 +7,7 @@ import itertools
 import logging
 import threading
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from enum import Enum
 
 from vlmvac.deadline import stopping
 from vlmvac.teacher.base import (
@@ -18,6 +19,7 @@ from vlmvac.teacher.base import (
     STOP_ERRORS,
     Grounder,
     NoBox,
+    Status,
     Teacher,
     TeacherError,
     TeacherReply,
@@ -29,33 +31,42 @@ from vlmvac.types import Frame
 
 log = logging.getLogger(__name__)
 
-# no_box: the answer named an item to avoid but the grounder found no usable box for it.
-STATUSES = ("ok", "parse_error", "no_box", "deferred", "failed")
+STATUSES = tuple(Status)
+
+
+class Broken(Enum):
+    """What one failed ask says about the endpoint."""
+
+    NO = ""  # nothing: a reply, a parse error, or a failure of this frame alone
+    ENDPOINT = "endpoint"  # counts towards the breaker
+    STOP = "stop"  # stop asking now (a wait past the bound)
+
+    def __bool__(self) -> bool:
+        return self is not Broken.NO
 
 
 def _ask(
     teacher: Teacher, frame: Frame
-) -> tuple[TeacherReply | None, ParsedAnswer | None, Exception | None, str]:
+) -> tuple[TeacherReply | None, ParsedAnswer | None, Exception | None, Broken]:
     """(reply, parsed, error, broken) for one frame; runs in a worker thread.
 
     error: why there is no reply (a teacher failure) or no parsed answer (a parse error).
-    broken: "stop" (stop asking now), "endpoint" (counts towards the breaker) or "".
     """
     try:
         reply = teacher.ask(frame)
     except TeacherError as e:
-        broken = "stop" if isinstance(e, STOP_ERRORS) else ""
-        broken = broken or ("endpoint" if isinstance(e, ENDPOINT_ERRORS) else "")
-        return None, None, e, broken
+        if isinstance(e, STOP_ERRORS):
+            return None, None, e, Broken.STOP
+        return None, None, e, Broken.ENDPOINT if isinstance(e, ENDPOINT_ERRORS) else Broken.NO
     except Exception as e:  # a broken teacher must not sink the batch
         log.exception(
             "teacher %s crashed on frame %s", getattr(teacher, "name", "?"), frame.frame_id
         )
-        return None, None, e, ""
+        return None, None, e, Broken.NO
     try:
-        return reply, parse_answer(reply.raw), None, ""
+        return reply, parse_answer(reply.raw), None, Broken.NO
     except AnswerParseError as e:
-        return reply, None, e, ""
+        return reply, None, e, Broken.NO
 
 
 def _finish(
@@ -72,12 +83,12 @@ def _finish(
     its label keeps the answer and no box, and is never trained on (a box is never invented).
     """
     if reply is None:
-        return TeacherResult(frame.frame_id, "").failed_with(
+        return TeacherResult(frame.frame_id, Status.FAILED).failed_with(
             error, f"{type(error).__name__}: {error}"
         )
     res = TeacherResult(
         frame.frame_id,
-        "parse_error",
+        Status.PARSE_ERROR,
         reply.raw,
         None,
         "" if error is None else str(error),
@@ -98,14 +109,14 @@ def _finish(
         res.label = to_label(parsed, boxes, frame.image.shape[:2], scores, threshold)
     except NoBox as e:
         res.label = to_label(parsed, None, frame.image.shape[:2])
-        res.status, res.error, res.error_kind = "no_box", str(e), type(e).__name__
+        res.status, res.error, res.error_kind = Status.NO_BOX, str(e), type(e).__name__
         return res
     except Exception as e:
         log.warning("grounding %r on frame %s failed: %s", parsed.item, frame.frame_id, e)
         return res.failed_with(e, f"grounding failed: {type(e).__name__}: {e}", GROUNDING)
-    res.status = "ok"
+    res.status = Status.OK
     if parsed.action == "avoid" and len(res.label.boxes) == 0:
-        res.status, res.error = "no_box", f"no box grounded for {parsed.item!r}"
+        res.status, res.error = Status.NO_BOX, f"no box grounded for {parsed.item!r}"
         res.error_kind = NoBox.__name__
     return res
 
@@ -164,7 +175,7 @@ def query_frames(
     for i in range(n_ask, len(frames)):
         why = f"over the query budget of {n_ask}"
         results[i] = TeacherResult(
-            frames[i].frame_id, "deferred", error=why, error_kind=OVER_BUDGET, transient=True
+            frames[i].frame_id, Status.DEFERRED, error=why, error_kind=OVER_BUDGET, transient=True
         )
     bar = None
     if progress and n_ask:
@@ -194,7 +205,7 @@ def query_frames(
                     )
                     results[i] = res
                     streak = streak + 1 if broken else 0
-                    if not tripped and broken == "stop":
+                    if not tripped and broken is Broken.STOP:
                         tripped = f"not asked: the day stopped asking ({res.error})"
                         kind = DAY_STOPPED
                     elif not tripped and breaker and streak >= breaker:
@@ -213,7 +224,11 @@ def query_frames(
                             pending[_submit(pool, teacher, frames[j], remote, threshold)] = j
             for j in todo:
                 results[j] = TeacherResult(
-                    frames[j].frame_id, "failed", error=tripped, error_kind=kind, transient=True
+                    frames[j].frame_id,
+                    Status.FAILED,
+                    error=tripped,
+                    error_kind=kind,
+                    transient=True,
                 )
     except BaseException:
         # SIGTERM, Ctrl-C, a crash: the workers' waits and requests end now, not at their
@@ -231,9 +246,9 @@ def query_frames(
 
 def summarize(results: list[TeacherResult]) -> dict:
     """Counts per status, tokens actually spent (cache hits excluded) and mean latency of asks."""
-    asked = [r for r in results if r.status in ("ok", "parse_error", "no_box")]
+    asked = [r for r in results if r.status.asked]
     fresh = [r for r in asked if not r.cached]
-    out: dict = {s: sum(r.status == s for r in results) for s in STATUSES}
+    out: dict = {s.value: sum(r.status is s for r in results) for s in STATUSES}
     out.update(
         cached=sum(r.cached for r in asked),
         prompt_tokens=sum(r.prompt_tokens for r in fresh),
