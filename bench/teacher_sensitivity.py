@@ -78,11 +78,13 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=method)
     ax.set_xlabel("teacher's labels: F1 vs truth")
     ax.set_ylabel("student: F1 vs truth, days 4-9")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
+    seen = [v for r in rows for v in (r["f1"], r["teacher_f1_vs_truth"]) if v is not None]
+    lo = max(0.0, (min(seen, default=0.0) - 0.05) // 0.1 * 0.1)  # the points, not the empty corner
+    ax.set_xlim(lo, 1)
+    ax.set_ylim(lo, 1)
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
