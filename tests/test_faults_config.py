@@ -87,7 +87,24 @@ def test_a_user_or_password_in_the_base_url_is_refused_unseen(tmp_path) -> None:
     with pytest.raises(ConfigError, match="OPENAI_API_KEY") as e:
         RunConfig(storage=tmp_path, teacher_base_url="https://u:sk-secret99@api.example.com/v1")
     assert e.value.field == "teacher_base_url" and "secret99" not in str(e.value)
-    assert url_problem("http://h:1/v1?from=a@b") == "" and url_problem("http://h/x//a@b") == ""
+    assert "user or password" not in url_problem("http://h:1/v1?from=a@b")
+    assert url_problem("http://h/x//a@b") == ""
+
+
+@pytest.mark.parametrize(
+    "url",
+    [
+        "http://127.0.0.1:8000/v1?api-key=sk-q-Hh7Jd2",
+        "https://gw.example.com/openai/v1?key=sk-q-Hh7Jd2&x=1",
+        "http://127.0.0.1:8000/v1#sk-q-Hh7Jd2",
+        "http://127.0.0.1:8000/v1?",
+    ],
+)
+def test_a_query_or_fragment_in_the_base_url_is_refused_unseen(url: str, tmp_path) -> None:
+    with pytest.raises(ConfigError, match="query or fragment") as e:
+        RunConfig(storage=tmp_path, teacher_base_url=url)
+    assert e.value.field == "teacher_base_url" and "Hh7Jd2" not in str(e.value)
+    assert "OPENAI_API_KEY" in str(e.value) and url.split("?")[0].split("#")[0] in str(e.value)
 
 
 @pytest.mark.parametrize("url", ["http://127.0.0.1:11434/v1", "https://api.example.com/v1"])
