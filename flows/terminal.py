@@ -123,20 +123,23 @@ def print_rich_table(header: list[str], rows: list[list], title: str = "") -> No
     console = Console()
     heads = [_fmt(h) for h in header]
     cells = [[_fmt(c) for c in r] for r in rows]
-    # a column is as wide as its longest cell (a value is never cut or wrapped) and its header,
-    # or, when the table would not fit so, the longest word of its header
+    # a column is as wide as its longest cell (a value is never cut) and its header, or, when
+    # the table would not fit so, the longest word of its header
     longest = [max([len(r[i]) for r in cells] + [1]) for i in range(len(heads))]
     widths = [max(n, len(h)) for n, h in zip(longest, heads)]
     if _EDGE + sum(w + _PER_COLUMN for w in widths) > console.width:
         words = [header_words(h) for h in heads]
         widths = [max([n] + [len(w) for w in ws]) for n, ws in zip(longest, words)]
+        widths = fitting_widths(widths, console.width)
         heads = [wrap_words(ws, w) for ws, w in zip(words, widths)]
     for n, group in enumerate(column_groups(widths, console.width)):
         part = title if n == 0 else f"{title} (continued)" if title else ""
         t = Table(title=part or None, title_justify="left", header_style="bold")
         for i in group:
             numeric = rows and all(isinstance(r[i], (int, float)) or r[i] is None for r in rows)
-            t.add_column(Text(heads[i]), justify="right" if numeric else "left", width=widths[i])
+            justify = "right" if numeric else "left"
+            # a value wider than its column (than the terminal) goes on over lines, whole
+            t.add_column(Text(heads[i]), justify=justify, width=widths[i], overflow="fold")
         for r in cells:
             t.add_row(*(Text(r[i]) for i in group))  # Text: a value's [red] is not markup
         console.print(t)
@@ -166,6 +169,19 @@ def wrap_words(words: list[str], width: int) -> str:
 
 # What a rich table's box draws besides its cells: a rule and a space either side of each column.
 _EDGE, _PER_COLUMN = 1, 3
+
+
+def fitting_widths(widths: list[int], width: int) -> list[int]:
+    """`widths` with every column narrow enough to fit `width` characters beside column 0 (which
+    begins every table), column 0 taking at most half when the two do not fit."""
+    room = max(1, width - _EDGE - _PER_COLUMN)  # a column alone
+    if len(widths) < 2:
+        return [min(widths[0], room)] if widths else []
+    first = widths[0]
+    if first + max(widths[1:]) + _PER_COLUMN > room:
+        first = min(first, max(1, (room - _PER_COLUMN) // 2))
+    rest = max(1, room - _PER_COLUMN - first)
+    return [first] + [min(w, rest) for w in widths[1:]]
 
 
 def column_groups(widths: list[int], width: int) -> list[list[int]]:

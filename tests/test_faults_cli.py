@@ -697,3 +697,29 @@ def test_escape_controls_keeps_printable_text() -> None:
     assert escape_controls("crumbs, suck, 1, café floor Ω") == "crumbs, suck, 1, café floor Ω"
     every = "".join(map(chr, [*range(0x20), *range(0x7F, 0xA0)]))
     assert all(32 <= ord(c) < 127 for c in escape_controls(every))
+
+
+# ---------------------------------------------------------------- tables wider than the terminal
+
+
+@pytest.mark.parametrize(
+    ("header", "row"),
+    [
+        (["long", "n"], ["ab" * 70, 1]),  # one value wider than the terminal
+        (["id", "note"], ["r-" * 50, "x" * 90]),  # the first column and another, both too wide
+        (["only"], ["z" * 200]),
+    ],
+)
+def test_a_value_wider_than_the_terminal_folds_whole_in_its_cell(
+    header: list[str], row: list, capsys, monkeypatch
+) -> None:
+    from flows.terminal import print_rich_table
+
+    monkeypatch.setenv("COLUMNS", "80")
+    print_rich_table(header, [row])
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert max(len(line) for line in lines) <= 80 and "…" not in out, out
+    for i, value in enumerate(row):  # each cell's pieces, line by line, give the value whole
+        pieces = [line.split("│")[i + 1].strip() for line in lines if line.count("│") > len(row)]
+        assert "".join(pieces) == str(value), (value, out)
