@@ -132,6 +132,13 @@ def test_a_grounding_reply_past_float_range_fails_the_frame_and_is_asked_again(
     assert len(exp) == 6 and {e["status"] for e in exp} == {"ok"}
 
 
+def test_a_negative_integer_past_float_range_is_named_minus_inf() -> None:
+    from vlmvac.teacher.vlm_ground import BoxParseError, parse_boxes
+
+    with pytest.raises(BoxParseError, match=r"no coordinate: \[-inf, 20, 50, 60\]"):
+        parse_boxes(f'{{"boxes": [[-{HUGE}, 20, 50, 60]]}}', 96, 96, box_format="pixels")
+
+
 def test_a_day_failed_by_the_parser_finishes_from_the_cache_once_the_parser_is_fixed(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -168,7 +168,7 @@ def _number(v: Any) -> float | None:
     try:
         return float(v)
     except OverflowError:  # an integer past float range, e.g. 400 digits
-        return math.inf
+        return math.inf if v > 0 else -math.inf
 
 
 def _four(v: Any) -> list[float] | None:
