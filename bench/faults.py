@@ -550,8 +550,8 @@ def _batch_jobs(root: Path) -> list[dict]:
             }
         )
     st = _batch_paths(root / "batch")
+    # not sql: it reads S3 over pyarrow's own client, no fsspec driver (it would go online)
     for argv in (
-        ["sql", "SELECT 1"],
         ["report"],
         ["backfill"],
         ["day", "--day", "1"],
