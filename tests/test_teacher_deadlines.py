@@ -297,8 +297,13 @@ def test_sigterm_stops_a_backfill_in_a_backoff_within_5_s(
     assert proc.returncode != 0 and took < 5, (took, proc.stderr.read()[-500:])
 
 
-def _default_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a test run in the background ignores it
+# The CLI as a user's terminal starts it: Ctrl-C raising KeyboardInterrupt. A test run in the
+# background inherits SIGINT ignored; it is set in the child itself, since a preexec_fn would run
+# Python in a fork of this process, where Prefect's at-fork handler crashes once it has threads.
+_WITH_CTRL_C = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv[0] = 'flows.cli'; runpy.run_module('flows.cli', run_name='__main__', alter_sys=True)"
+)
 
 
 @pytest.mark.slow
@@ -317,13 +322,12 @@ def test_ctrl_c_stops_a_backfill_in_a_stalled_request_within_5_s(
         argv += ["naive", "--teacher", "openai", "--grounder", "simulated"]
         argv += ["--teacher-base-url", stub.base_url, "--storage", str(store)]
         proc = subprocess.Popen(
-            [sys.executable, "-m", "flows.cli", *argv],
+            [sys.executable, "-c", _WITH_CTRL_C, *argv],
             cwd=ROOT,
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
-            preexec_fn=_default_sigint,
         )
         try:
             t0 = time.monotonic()
