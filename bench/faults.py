@@ -1276,14 +1276,19 @@ def ctrl_c_in_a_dripping_reply(times: int, grounding: bool = False) -> Callable[
                 argv += ["--grounder", "vlm", "--grounder-box-format", "pixels"]
             argv += ["--teacher-timeout-s", "600", "--storage", str(tmp / "store")]
             argv += [f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+            # Ctrl-C as a terminal gives it, set in the child (a preexec_fn runs Python in a
+            # fork of this process, where Prefect's at-fork handler can crash)
+            ctrl_c = (
+                "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler)"
+                "; runpy.run_module('vlmvac_flows.cli', run_name='__main__', alter_sys=True)"
+            )
             proc = subprocess.Popen(
-                [sys.executable, "-m", "vlmvac_flows.cli", *argv],
+                [sys.executable, "-c", ctrl_c, *argv],
                 cwd=ROOT,
                 env=e,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
                 text=True,
-                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
             )
             try:
                 t0 = time.monotonic()
