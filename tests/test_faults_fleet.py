@@ -21,6 +21,21 @@ def _no_limit(client) -> None:
         client.delete_global_concurrency_limit_by_name(TEACHER_LIMIT)
 
 
+@pytest.fixture
+def no_teacher_limit(prefect_server: str):
+    """No `vlmvac-teacher` limit on the session's server before the test nor after it: one left
+    behind keeps its slots, and would hold a later test's fleet to them."""
+    from prefect.client.orchestration import get_client
+
+    def clear() -> None:
+        with prefect_api(prefect_server), get_client(sync_client=True) as client:
+            _no_limit(client)
+
+    clear()
+    yield
+    clear()
+
+
 def _at_once(target, args: list) -> None:
     """`target(a)` for each of `args`, each in a thread, all let go together (under this
     thread's Prefect settings, which live in a context variable)."""
@@ -53,7 +68,7 @@ def _counted_creates(monkeypatch: pytest.MonkeyPatch) -> list[str]:
 
 @pytest.mark.slow
 def test_the_fleet_limit_is_made_once_before_the_runs_fan_out(
-    prefect_server: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    prefect_server: str, no_teacher_limit, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from prefect import flow
     from prefect.client.orchestration import get_client
@@ -90,7 +105,7 @@ def test_the_fleet_limit_is_made_once_before_the_runs_fan_out(
 
 @pytest.mark.slow
 def test_threads_of_one_process_make_the_limit_once(
-    prefect_server: str, monkeypatch: pytest.MonkeyPatch
+    prefect_server: str, no_teacher_limit, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from prefect.client.orchestration import get_client
 
