@@ -5,12 +5,17 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
+
+import numpy as np
 
 from vlmvac.types import Detections
 
-if TYPE_CHECKING:
-    from vlmvac.student.base import Student
+
+class Predicts(Protocol):
+    """What predict needs of a student (every `vlmvac.student` student is one)."""
+
+    def predict(self, images: list[np.ndarray]) -> list[Detections]: ...
 
 
 @dataclass
@@ -32,7 +37,7 @@ def image_files(path: Path) -> list[Path]:
 
 
 def predict_files(
-    student: Student, paths: list[Path], out_dir: Path, threshold: float = 0.0
+    student: Predicts, paths: list[Path], out_dir: Path, threshold: float = 0.0
 ) -> Iterator[Prediction]:
     """Run `student` on each file and draw its boxes at or above `threshold` to out_dir/STEM.png
     (StorageFull when the disk is full: no PNG is half-written)."""
