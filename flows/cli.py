@@ -18,6 +18,7 @@ import threading
 from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
+from vlmvac.errors import ClearError
 from vlmvac.pool.layout import StorageError
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location, no_space
@@ -37,7 +38,7 @@ from .commands import (
     cmd_serve,
 )
 from .commands_pool import cmd_migrate, cmd_report, cmd_sql
-from .errors import clear_errors, late_server, no_traceback
+from .errors import late_server, no_traceback
 from .options import (
     DAY,
     NO_PLOTS_HELP,
@@ -420,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vlmvac {args.command}: {escape_controls(str(e).strip(chr(39)))}", file=sys.stderr)
         return 2
     except Exception as e:
-        if isinstance(e, clear_errors()):
+        if isinstance(e, ClearError):
             print(f"vlmvac {args.command}: {escape_controls(str(e))}", file=sys.stderr)
             return 1
         late = late_server(e)

@@ -5,36 +5,15 @@ from __future__ import annotations
 
 import logging
 import re
-import sys
 
-from vlmvac.storage import StorageFull, no_space
-
-# Errors whose message says it all, by module and name. TeacherError: a day that stopped asking,
-# or a teacher that cannot be built (a non-ASCII key).
-CLEAR_ERRORS = (
-    ("vlmvac.teacher.base", "TeacherError"),
-    ("vlmvac.student", "CheckpointError"),
-    ("vlmvac.pool.images", "MissingImageError"),
-    ("vlmvac.sources", "NoFramesDecoded"),
-    ("vlmvac.pool.damage", "DamagedPartitionError"),
-    ("vlmvac.embed", "EmbedderError"),
-)
-
-
-def clear_errors() -> tuple[type[BaseException], ...]:
-    """The classes of CLEAR_ERRORS whose modules are loaded, and StorageFull.
-
-    An error of a module never imported cannot have been raised, so `sql` and `--help` need not
-    import torch (the student) or OpenCV (the images) just to name their errors.
-    """
-    found = [getattr(sys.modules[m], name) for m, name in CLEAR_ERRORS if m in sys.modules]
-    return (*found, StorageFull)
+from vlmvac.errors import ClearError
+from vlmvac.storage import no_space
 
 
 def no_traceback(record: logging.LogRecord) -> bool:
     """Prefect's run logs keep the message of an error that says it all, not its traceback."""
     if record.exc_info and (
-        isinstance(record.exc_info[1], clear_errors()) or no_space(record.exc_info[1])
+        isinstance(record.exc_info[1], ClearError) or no_space(record.exc_info[1])
     ):
         record.exc_info, record.exc_text = None, None
     return True

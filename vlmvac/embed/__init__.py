@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from vlmvac.deadline import ascii_key, openai_http_client
+from vlmvac.errors import ClearError
 from vlmvac.registry import Registry
 from vlmvac.storage import location
 from vlmvac.storage.cache import JsonCache, json_key
@@ -135,7 +136,7 @@ class TfidfEmbedder:
         return l2_normalise(np.log1p(x))
 
 
-class EmbedderError(RuntimeError):
+class EmbedderError(ClearError, RuntimeError):
     """The embedding endpoint failed or answered without usable vectors: the day stops, unwritten."""
 
 

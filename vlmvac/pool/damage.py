@@ -12,6 +12,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from vlmvac.errors import ClearError
 from vlmvac.storage import RemotePath, StoragePath, location
 
 from .layout import PART, partition_glob
@@ -32,7 +33,7 @@ _SCAN_ERRORS = (
 )
 
 
-class DamagedPartitionError(RuntimeError):
+class DamagedPartitionError(ClearError, RuntimeError):
     """A pool partition file that cannot be read: the error names the file, table, robot, run
     and day."""
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vlmvac.errors import ClearError
 from vlmvac.storage import RemotePath, StoragePath, location
 from vlmvac.storage.cache import atomic_write_bytes
 
@@ -196,7 +197,7 @@ class ImageStore:
         return decode_image_file(path)
 
 
-class MissingImageError(KeyError):
+class MissingImageError(ClearError, KeyError):
     """A pool row names an image that is not in the image store."""
 
     def __str__(self) -> str:

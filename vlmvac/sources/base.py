@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from vlmvac.errors import ClearError
 from vlmvac.types import Frame
 
 
@@ -12,7 +13,7 @@ class FrameSourceError(ValueError):
     """A frame source that cannot give frames: a bad spec, or a missing, empty or odd path."""
 
 
-class NoFramesDecoded(RuntimeError):
+class NoFramesDecoded(ClearError, RuntimeError):
     """A day whose frame files were all skipped (a mount not ready?): the day is not done."""
 
 

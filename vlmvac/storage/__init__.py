@@ -23,6 +23,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from vlmvac.errors import ClearError
+
 _FS_LOCK = threading.Lock()
 _FILESYSTEMS: dict[tuple, Any] = {}
 
@@ -176,7 +178,7 @@ class RemotePath:
 StoragePath = Path | RemotePath
 
 
-class StorageFull(OSError):
+class StorageFull(ClearError, OSError):
     """No space left where a file was being written: the message names it."""
 
 

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from vlmvac.config import RunConfig
+from vlmvac.errors import ClearError
 from vlmvac.registry import Registry
 from vlmvac.storage import (
     StoragePath,
@@ -110,7 +111,7 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
     return student
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(ClearError, RuntimeError):
     """A student checkpoint that exists but does not load (truncated, damaged)."""
 
 

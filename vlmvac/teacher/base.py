@@ -9,6 +9,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from vlmvac.errors import ClearError
 from vlmvac.types import Frame, Label
 
 
@@ -25,7 +26,7 @@ class TeacherReply:
     prompt_version: str = ""
 
 
-class TeacherError(Exception):
+class TeacherError(ClearError):
     """The teacher could not be asked (transport failure, bad configuration)."""
 
 

@@ -1,0 +1,9 @@
+"""The kind of error whose message says it all, whichever part of the library raises it."""
+
+from __future__ import annotations
+
+
+class ClearError(Exception):
+    """An error whose message tells the user everything (a day that stopped asking, a damaged
+    partition, a full disk): the CLI prints it in one line and Prefect's run logs keep it
+    without its traceback."""
