@@ -18,7 +18,7 @@ from vlmvac.config import RunConfig
 from vlmvac.student import ensure_base
 
 from .artifacts import ProgressArtifact
-from .fanout import run_chains, worker_threads
+from .fanout import run_chains
 from .params import RunConfigModel, config_dict
 from .progress import Progress
 
@@ -48,10 +48,11 @@ def backfill(
     CLI's, on a terminal); the flow's progress artifact listens to it too.
 
     With workers > 1 the runs go side by side on a Dask LocalCluster of that many worker
-    threads, through prefect-dask (one torch thread each: on a small CPU one bf16 training
-    thread per core is the fastest layout); see `flows.fanout`. workers=1 runs in this process.
+    threads, through prefect-dask; with automatic threads each day trains on its share of the
+    cores, so a run whose neighbours have finished takes theirs (`vlmvac.student.cores`); see
+    `flows.fanout`. workers=1 runs in this process.
     """
-    config = worker_threads(config_dict(config), workers, None)
+    config = config_dict(config)
     runs = [sweep_run(config, m, s, run_suffix) for s in seeds for m in methods]
     if runs:  # every run starts from the same pretrained base: build it once, before fanning out
         ensure_base(runs[0], log=get_run_logger().info)

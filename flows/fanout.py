@@ -3,7 +3,9 @@
 `run_chains` is what `backfill --workers K` and `fleet` share. With one worker and no Dask
 address every day runs in this process, and no cluster is started. Otherwise the chains
 are submitted through prefect-dask's `DaskTaskRunner`: to a `distributed.LocalCluster` of K
-workers (one thread each, torch on one thread) or to an existing scheduler at `dask_address`.
+workers (one thread each) or to an existing scheduler at `dask_address`. Torch's threads, when
+automatic (`--threads 0`), are the fair share of the cores among the chains running at the time
+(`day_config`), so a chain whose neighbours have finished trains on their cores too.
 A chain holds one worker thread from its first day to its last, as in a thread pool, and a chain
 not started yet waits for a free thread, the longest (cumulative) first.
 
@@ -53,6 +55,7 @@ from prefect.settings import PREFECT_API_URL, temporary_settings
 from vlmvac.config import RunConfig
 from vlmvac.pipeline.backends import STRATEGIES
 from vlmvac.pipeline.runs import day_done
+from vlmvac.student.cores import RUNNING, fair_share
 
 from .day import day_flow, day_in_task
 from .progress import Progress
@@ -134,14 +137,16 @@ def run_chain(
     first: int = 1,
 ) -> list[dict]:
     """Days first..days of one run in order, each told to `progress` as it ends; stops after a
-    day not done. Runs on a worker thread of the flow's own process (`progress` is the flow's)."""
+    day not done. Runs on a worker thread of the flow's own process (`progress` is the flow's),
+    counted among the process's running runs, so automatic threads share its cores."""
     outs, prev = [], None
-    for day in range(first, days + 1):
-        prev = chain_day(config, run_id, day, force, prev, day_flows, progress)
-        progress.day_done(run_id, day, prev["row"])
-        outs.append(prev)
-        if prev["status"] == "failed":
-            break
+    with RUNNING.claim():
+        for day in range(first, days + 1):
+            prev = chain_day(config, run_id, day, force, prev, day_flows, progress)
+            progress.day_done(run_id, day, prev["row"])
+            outs.append(prev)
+            if prev["status"] == "failed":
+                break
     return outs
 
 
@@ -283,7 +288,10 @@ def _run_on_dask(
 
         def submit(i: int, day: int, previous: dict | None) -> None:
             cfg = runs[i]
-            params = dict(config=cfg.to_dict(), run_id=cfg.run_id, force=force, day_flows=day_flows)
+            # the chains running once this one is: the ones in flight, and while some wait, all
+            running = min(_threads(runner.client, workers, address), len(where) + 1 + len(waiting))
+            config = day_config(cfg, running, address, whole_runs)
+            params = dict(config=config, run_id=cfg.run_id, force=force, day_flows=day_flows)
             params.update(progress=progress)  # pickled as a reference (flows/progress.py)
             if whole_runs:
                 params.update(days=days, first=day)
@@ -347,7 +355,12 @@ async def _flush_prefect() -> None:
         await service.drain_all(timeout=10, at_exit=False)
 
 
-def worker_threads(config: dict, workers: int, address: str | None) -> dict:
-    """A run's config as it runs beside others: one torch thread (one bf16 thread per core is
-    the fastest layout on a small CPU)."""
-    return {**config, "threads": 1} if parallel(workers, address) else config
+def day_config(cfg: RunConfig, running: int, address: str | None, in_process: bool) -> dict:
+    """A run's config as submitted beside `running` chains (itself included): automatic threads
+    (`--threads 0`) stay automatic in this process's worker threads (each day takes the fair
+    share of the chains running then, `vlmvac.student.cores`), are the fair share of this
+    machine's cores in worker processes, and one thread on a cluster whose cores we do not know."""
+    config = cfg.to_dict()
+    if cfg.threads or in_process:
+        return config
+    return {**config, "threads": 1 if address else fair_share(running)}

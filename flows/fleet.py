@@ -18,7 +18,7 @@ from vlmvac.pipeline.runs import fleet_runs
 from vlmvac.student import ensure_base
 
 from .artifacts import ProgressArtifact
-from .fanout import run_chains, worker_threads
+from .fanout import run_chains
 from .params import RunConfigModel, config_dict
 from .progress import Progress
 
@@ -55,7 +55,7 @@ def fleet(
     """
     if robots < 1 or days < 1:
         raise ValueError(f"a fleet needs at least one robot and one day, got {robots}, {days}")
-    config = worker_threads(config_dict(config), workers, dask_address)
+    config = config_dict(config)
     runs = fleet_runs(config, robots, methods or list(FLEET_METHODS))
     ensure_base(runs[0], log=get_run_logger().info)  # the shared base, once, before fanning out
     progress = progress or Progress()

@@ -276,8 +276,9 @@ def add_workers(p: argparse.ArgumentParser) -> None:
         "--workers",
         type=WORKERS,
         default=default,
-        help="runs (method x seed) side by side, one torch thread each "
-        f"(default: {default}, one per core up to 2)",
+        help="runs (method x seed) side by side; with --threads 0 each trains on its share of "
+        f"the cores, and a run left alone on all of them (default: {default}, one per core up "
+        "to 2)",
     )
 
 

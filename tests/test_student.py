@@ -202,6 +202,30 @@ def test_save_load_round_trip(tmp_path):
         np.testing.assert_array_equal(da.classes, db.classes)
 
 
+def test_the_separable_student_trains_saves_and_loads_as_the_default_one(tmp_path):
+    images, labels = toy_frames(8)
+    s = BuiltinStudent(SIZE, seed=0, arch={"separable": True})
+    default = BuiltinStudent(SIZE, seed=0)
+    assert s.n_params < default.n_params / 3  # depthwise 3x3 + pointwise 1x1 in the blocks
+    before = s.loss(images, labels)
+    s.fit(images, labels, epochs=25, seed=0)
+    assert s.loss(images, labels) < 0.95 * before  # it learns (slower than the default net)
+    s.save(tmp_path / "sep.pt")
+    t = BuiltinStudent.load(tmp_path / "sep.pt")
+    assert t.arch == {"separable": True} and t.n_params == s.n_params
+    for da, db in zip(s.predict(images), t.predict(images), strict=True):
+        np.testing.assert_array_equal(da.scores, db.scores)
+
+
+def test_the_base_cache_key_names_the_network(monkeypatch):
+    from vlmvac.student import model
+    from vlmvac.student.pretrain import PretrainSpec, base_key
+
+    key = base_key(PretrainSpec())
+    monkeypatch.setitem(model.ARCH, "fpn", 24)  # another default network, the same spec
+    assert base_key(PretrainSpec()) != key
+
+
 def test_platt_is_monotone_and_in_unit_interval():
     z = np.linspace(-50, 50, 1001)
     for cal in [Platt(), Platt(3.0, -1.0), Platt(1e-3, 5.0)]:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from vlmvac.replay.trust import TrustAll
 from vlmvac.sources import NoFramesDecoded
 from vlmvac.sources.world import home_for, make_frames
 from vlmvac.student import checkpoint_path, load_student, make_student, save_student
+from vlmvac.student.cores import auto_threads
 from vlmvac.teacher.base import Status, TeacherResult, unavailable
 from vlmvac.teacher.query import query_frames
 from vlmvac.types import Detections, Frame
@@ -50,10 +50,11 @@ log = logging.getLogger(__name__)
 
 
 def set_threads(n: int) -> int:
-    """Pin torch's CPU threads (0: at most 2); oversubscribing a small CPU costs 5-10x."""
+    """Pin torch's CPU threads in this thread: n, or 0 for this process's fair share of its
+    cores now (`student.cores`); oversubscribing a small CPU costs 5-10x."""
     import torch  # deferred: ~1 s to load, and only the nights that train need it
 
-    n = n or min(2, os.cpu_count() or 1)
+    n = auto_threads(n)
     torch.set_num_threads(n)
     return n
 
@@ -387,15 +388,14 @@ class Day:
         Warm strategies go on from `student` (the one that gated, trained in place); the others
         start again from the base.
         """
-        import torch  # deferred: ~1 s to load, and only the nights that train need it
-
         cfg, images = self.cfg, self.backends.pool.images
         if not self.backends.strategy.warm_start:
             student = make_student(cfg, self.backends.student)
         imgs = [images.get(s) for s in buf.shas]
         steps = sample_steps = 0
         seconds = 0.0
-        clock = "thread" if torch.get_num_threads() == 1 else "process"
+        threads = set_threads(cfg.threads)  # neighbours may have finished since the day began
+        clock = "thread" if threads == 1 else "process"
         with EnergyMeter(idle_seconds=cfg.energy_idle_s, cpu_clock=clock) as meter:
             if imgs:
                 stats = student.fit(
@@ -410,7 +410,15 @@ class Day:
         path = checkpoint_path(cfg, self.day)
         save_student(student, path)
         return Trained(
-            str(path), len(imgs), steps, sample_steps, seconds, meter.joules, meter.source, student
+            str(path),
+            len(imgs),
+            steps,
+            sample_steps,
+            seconds,
+            meter.joules,
+            meter.source,
+            student,
+            threads,
         )
 
     @_timed

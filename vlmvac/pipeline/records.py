@@ -88,3 +88,4 @@ class Trained:
     energy_j: float
     energy_source: str
     student: Student | None = None
+    threads: int = 1  # torch threads the fit ran on

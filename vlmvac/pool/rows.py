@@ -160,6 +160,7 @@ def metrics_row(
         "train_steps": trained.steps,
         "train_sample_steps": trained.sample_steps,
         "train_seconds": trained.seconds,
+        "train_threads": trained.threads,
         "energy_j": trained.energy_j,
         "energy_source": trained.energy_source,
         "wall_seconds": float(sum(seconds.values())),

@@ -112,6 +112,7 @@ DAILY_METRICS = pa.schema(
         _f("train_steps", _I64, False),
         _f("train_sample_steps", _I64, False),
         _f("train_seconds", _F64, False),
+        _f("train_threads", _I64),  # torch threads the fit ran on; null in older days
         _f("energy_j", _F64, False),
         _f("energy_source", _STR, False),
         _f("wall_seconds", _F64, False),

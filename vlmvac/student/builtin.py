@@ -198,12 +198,8 @@ class BuiltinStudent:
         return float(total)
 
     def _train_threads(self) -> int | None:
-        """Threads for training: bf16 on one thread beat two threads by ~1.5x on 2 shared cores."""
-        if self.train_threads:
-            return self.train_threads
-        if self.bf16 and (self.threads or torch.get_num_threads()) <= 2:
-            return 1
-        return self.threads
+        """Threads for training: train_threads, else the student's (None: as torch is set)."""
+        return self.train_threads or self.threads
 
     def fit(
         self,

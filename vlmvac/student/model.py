@@ -17,16 +17,41 @@ def conv_bn(cin: int, cout: int, k: int = 3, s: int = 1) -> nn.Sequential:
     )
 
 
-class ResBlock(nn.Module):
-    """Two 3x3 convs with an identity shortcut."""
+def sep_bn(cin: int, cout: int, relu: bool = True) -> nn.Sequential:
+    """Depthwise 3x3 conv, batch norm, ReLU, then pointwise 1x1 conv, batch norm (and ReLU)."""
+    layers = [
+        nn.Conv2d(cin, cin, 3, 1, 1, groups=cin, bias=False),
+        nn.BatchNorm2d(cin),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cin, cout, 1, bias=False),
+        nn.BatchNorm2d(cout),
+    ]
+    return nn.Sequential(*layers, *([nn.ReLU(inplace=True)] if relu else []))
 
-    def __init__(self, ch: int):
+
+def same_conv(cin: int, cout: int, separable: bool, relu: bool = True) -> nn.Sequential:
+    """A stride-1 3x3 conv block: full, or depthwise-separable (about 8x fewer FLOPs at 32+ channels)."""
+    if separable:
+        return sep_bn(cin, cout, relu)
+    if relu:
+        return conv_bn(cin, cout)
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout))
+
+
+class ResBlock(nn.Module):
+    """Two 3x3 conv blocks with an identity shortcut."""
+
+    def __init__(self, ch: int, separable: bool = False):
         super().__init__()
-        self.c1 = conv_bn(ch, ch)
-        self.c2 = nn.Sequential(nn.Conv2d(ch, ch, 3, 1, 1, bias=False), nn.BatchNorm2d(ch))
+        self.c1 = same_conv(ch, ch, separable)
+        self.c2 = same_conv(ch, ch, separable, relu=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(x + self.c2(self.c1(x)), inplace=True)
+
+
+# The default network, named in its pretrained base's cache key (`student.pretrain`).
+ARCH = {"widths": (16, 32, 64, 128), "fpn": 32, "head": None, "separable": False}
 
 
 class StudentNet(nn.Module):
@@ -34,23 +59,25 @@ class StudentNet(nn.Module):
 
     def __init__(
         self,
-        widths: tuple[int, int, int, int] = (16, 32, 64, 128),
-        fpn: int = 32,
-        head: int | None = None,
+        widths: tuple[int, int, int, int] = ARCH["widths"],
+        fpn: int = ARCH["fpn"],
+        head: int | None = ARCH["head"],
+        separable: bool = ARCH["separable"],
     ):
         super().__init__()
         head = head or fpn
         w0, w1, w2, w3 = widths
+        sep = separable
         self.stem = conv_bn(3, w0, 3, 2)  # stride 2
-        self.s4 = nn.Sequential(conv_bn(w0, w1, 3, 2), ResBlock(w1))
-        self.s8 = nn.Sequential(conv_bn(w1, w2, 3, 2), ResBlock(w2))
-        self.s16 = nn.Sequential(conv_bn(w2, w3, 3, 2), ResBlock(w3), ResBlock(w3))
+        self.s4 = nn.Sequential(conv_bn(w0, w1, 3, 2), ResBlock(w1, sep))
+        self.s8 = nn.Sequential(conv_bn(w1, w2, 3, 2), ResBlock(w2, sep))
+        self.s16 = nn.Sequential(conv_bn(w2, w3, 3, 2), ResBlock(w3, sep), ResBlock(w3, sep))
         self.lat16 = nn.Conv2d(w3, fpn, 1)
         self.lat8 = nn.Conv2d(w2, fpn, 1)
         self.lat4 = nn.Conv2d(w1, fpn, 1)
-        self.smooth = conv_bn(fpn, fpn)
-        self.hm = nn.Sequential(conv_bn(fpn, head), nn.Conv2d(head, 1, 1))
-        self.box = nn.Sequential(conv_bn(fpn, head), nn.Conv2d(head, 4, 1))
+        self.smooth = same_conv(fpn, fpn, sep)
+        self.hm = nn.Sequential(same_conv(fpn, head, sep), nn.Conv2d(head, 1, 1))
+        self.box = nn.Sequential(same_conv(fpn, head, sep), nn.Conv2d(head, 4, 1))
         self.suck = nn.Linear(2 * w3 + 1, 1)
         nn.init.constant_(self.hm[-1].bias, HM_PRIOR_BIAS)
 

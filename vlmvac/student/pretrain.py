@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from vlmvac.storage import RemotePath, StoragePath, location, space_checked, write_bytes
-from vlmvac.student.model import STRIDE
+from vlmvac.student.model import ARCH, STRIDE
 
 # Bump when the pretraining recipe changes: it is part of the cache key. 2: the category head's
 # initialisation is seeded too, so a base is the same from its seed in any process.
@@ -71,7 +71,13 @@ def _build_builtin(spec: PretrainSpec, out: Path, progress: bool) -> dict:
 
 
 BUILTIN_RECIPE = BaseRecipe(
-    "builtin", "base", _build_builtin, key_fields=lambda: {"recipe": PRETRAIN_VERSION}
+    "builtin",
+    "base",
+    _build_builtin,
+    key_fields=lambda: {
+        "recipe": PRETRAIN_VERSION,
+        "net": {**ARCH, "widths": list(ARCH["widths"])},
+    },
 )
 
 

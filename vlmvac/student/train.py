@@ -183,6 +183,14 @@ def augment(
     return x.contiguous(memory_format=torch.channels_last), out_boxes
 
 
+def adamw(params: Sequence[torch.nn.Parameter], lr: float, weight_decay: float) -> Any:
+    """AdamW with its fused CPU kernel (torch >= 2.4), else the multi-tensor one."""
+    try:
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError):  # older torch: no fused AdamW on the CPU
+        return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+
+
 def lr_at(frac: float, peak: float, warmup: float = 0.1) -> float:
     """One-cycle: linear warm-up from peak/10, then cosine down to peak/100."""
     frac = min(max(frac, 0.0), 1.0)
@@ -225,7 +233,7 @@ def train_loop(
         return TrainStats(0, 0, 0, 0.0, 0.0, float("nan"))
     rng = np.random.default_rng(seed)
     params = [*net.parameters(), *aux_params]
-    opt = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+    opt = adamw(params, lr, weight_decay)
     bar = None
     if progress:
         from tqdm.auto import tqdm
