@@ -154,16 +154,16 @@ def test_sql_timeout_stops_a_runaway_query(storage: Path) -> None:
     assert isinstance(box.get("error"), QueryStopped) and "timed out" in str(box["error"])
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 @pytest.mark.slow
 def test_sql_ctrl_c_stops_a_runaway_query(storage: Path) -> None:
-    # the child starts with SIGINT ignored until the query installs its own handler, so a signal
-    # sent early is lost rather than killing the interpreter; the loop keeps sending
+    # the child ignores SIGINT until the query installs its own handler, so a signal sent early
+    # is lost rather than killing the interpreter; the loop keeps sending. The child sets that
+    # itself: a preexec_fn would run Python in a fork of pytest, where Prefect's at-fork handler
+    # segfaults once earlier tests have started its threads.
     script = (
-        "import sys\n"
+        "import signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+        "print('ready', flush=True)\n"
         "from flows.cli import main\n"
         f"sys.exit(main(['sql', {RUNAWAY!r}, '--storage', {str(storage)!r}, '--timeout', '0']))\n"
     )
@@ -173,9 +173,9 @@ def test_sql_ctrl_c_stops_a_runaway_query(storage: Path) -> None:
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        preexec_fn=_ignore_sigint,
     )
     try:
+        assert proc.stdout.readline() == b"ready\n"  # SIGINT is ignored from here on
         for _ in range(240):  # at most about 2 minutes
             if proc.poll() is not None:
                 break
