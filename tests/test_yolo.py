@@ -348,3 +348,72 @@ def test_import_vlmvac_makes_torchvision_importable_for_everyone() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "[0, 2]"
+
+
+def test_the_recipe_names_are_the_configs() -> None:
+    from vlmvac.config import YOLO_RECIPES
+    from vlmvac.student.yolo_recipe import RECIPES
+
+    assert tuple(RECIPES) == YOLO_RECIPES
+
+
+@pytest.mark.parametrize(
+    ("recipe", "want"),
+    [
+        ("ultralytics", {}),
+        ("nightly", {"warmup_epochs": 0.0, "nbs": 8, "mosaic": 0.0}),
+        ("nightly-frozen", {"warmup_epochs": 0.0, "nbs": 8, "mosaic": 0.0, "freeze": 10}),
+    ],
+)
+def test_the_recipes_options_reach_the_trainer(
+    recipe: str, want: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    student = YoloStudent(image_size=64, warn_random_init=False, recipe=recipe)
+    student.save(tmp_path / "w.pt")  # what the fake trainer hands back as its last.pt
+    seen: dict = {}
+
+    class Trained:
+        last = str(tmp_path / "w.pt")
+
+    def train(**kw) -> None:
+        seen.update(kw)
+        student.model.trainer = Trained()
+
+    monkeypatch.setattr(student.model, "train", train)
+    student.train_on(tmp_path / "data.yaml", n=8, epochs=2)
+    recipe_keys = {"warmup_epochs", "nbs", "mosaic", "freeze"}
+    assert {k: v for k, v in seen.items() if k in recipe_keys} == want
+    assert seen["batch"] == 8 and seen["epochs"] == 2  # the night's own settings are kept
+
+
+def test_a_loaded_checkpoint_trains_by_the_runs_recipe(tmp_path: Path) -> None:
+    from vlmvac.student import checkpoint_path, load_student
+
+    cfg = tiny_config(tmp_path, student="yolov8n", image_size=64, yolo_recipe="nightly")
+    path = checkpoint_path(cfg, 1)
+    path.parent.mkdir(parents=True)
+    YoloStudent(image_size=64, warn_random_init=False).save(path)  # trained by the default
+    assert load_student(cfg, 1).recipe == "nightly"
+    with pytest.raises(ValueError, match="unknown YOLO recipe 'warm'"):
+        YoloStudent(image_size=64, warn_random_init=False, recipe="warm")
+
+
+@pytest.mark.slow
+def test_a_frozen_night_trains_the_head_and_keeps_the_backbone(tmp_path: Path) -> None:
+    import torch
+
+    tiny_buffer(tmp_path)
+    _, images, labels = buffer_training_set(tmp_path, RUN, 1)
+    # from a checkpoint: a student built from the yaml is built anew by ultralytics' trainer
+    YoloStudent(image_size=SIZE, warn_random_init=False).save(tmp_path / "base.pt")
+    student = YoloStudent(tmp_path / "base.pt", image_size=SIZE, recipe="nightly-frozen")
+
+    def layers(s: YoloStudent, first: int, last: int) -> torch.Tensor:
+        net = s.model.model.model
+        return torch.cat([p.detach().flatten() for m in net[first:last] for p in m.parameters()])
+
+    backbone, head = layers(student, 0, 10).clone(), layers(student, 10, 23).clone()
+    stats = student.fit(images, labels, epochs=1, seed=0)
+    assert stats.epochs == 1  # ultralytics took every argument of the recipe
+    assert torch.equal(layers(student, 0, 10), backbone)
+    assert not torch.equal(layers(student, 10, 23), head)

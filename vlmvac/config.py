@@ -24,6 +24,8 @@ from vlmvac.storage import StoragePath, location
 PAPER_METHODS = ("replay", "naive", "cumulative")
 OOD_GATES = ("familiarity", "none")
 BASES = ("pretrained", "scratch")
+# vlmvac.student.yolo_recipe.RECIPES' names (a test holds them equal; config loads no torch)
+YOLO_RECIPES = ("ultralytics", "nightly", "nightly-frozen")
 DEVICES = ("cpu", "cuda")
 # How the VLM grounder reads a box's numbers (vlmvac.teacher.vlm_ground.BOX_FORMATS says each).
 GROUNDER_BOX_FORMATS = ("auto", "pixels", "0-1000", "0-1", "resized")
@@ -295,6 +297,13 @@ class RunConfig:
         None,
         "YOLOv8n weights (.pt, e.g. COCO yolov8n.pt) to start from, with a new 2-class head; "
         "without, the --base (pretrained here, or yolov8n.yaml from random init)",
+    )
+    yolo_recipe: str = _opt(
+        "ultralytics",
+        "how yolov8n trains each night: ultralytics (its own defaults, made for 100+ epochs on "
+        "COCO), nightly (no warm-up, a step per batch, no mosaic) or nightly-frozen (the same "
+        "with the backbone frozen); docs/results.md has the study that picks one",
+        choices=YOLO_RECIPES,
     )
     # Every method starts from the base; "pretrained" is the built-in student's analogue of
     # COCO weights (`vlmvac pretrain`), "scratch" a random init (an ablation).

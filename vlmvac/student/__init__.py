@@ -106,8 +106,9 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
             f"the student checkpoint of run {cfg.run_id} day {day} at {path} does not load "
             f"({type(e).__name__}: {str(e)[:200]}); delete it and run day {day} again"
         ) from None
-    if hasattr(student, "calibration"):  # tonight's fit follows the run, not an older file
-        student.calibration = cfg.calibration
+    follow = getattr(student, "follow_run", None)
+    if follow is not None:  # tonight's fit follows the run's settings, not an older file's
+        follow(cfg)
     return student
 
 

@@ -21,8 +21,9 @@ class Student(Protocol):
     `from_config` makes the base student a run starts from (on its pretrained `base`, None:
     none); `load` reads what `save` wrote. A student may also have `detect(images) ->
     (detections, familiarity)` for the gate, `config_problem(cfg) -> (field, why) | None` for
-    settings it cannot run with, and `takes_weights = True` when `--student-weights` replaces
-    its pretrained base. How its pretrained base is made is a `BaseRecipe` in `BASES`.
+    settings it cannot run with, `follow_run(cfg)` to take the run's training settings once
+    loaded from a checkpoint, and `takes_weights = True` when `--student-weights` replaces its
+    pretrained base. How its pretrained base is made is a `BaseRecipe` in `BASES`.
     """
 
     image_size: int

@@ -352,6 +352,10 @@ class BuiltinStudent:
             return cls(image_size=cfg.image_size, seed=cfg.seed, calibration=cfg.calibration)
         return cls.from_base(base, cfg.image_size, seed=cfg.seed, calibration=cfg.calibration)
 
+    def follow_run(self, cfg: RunConfig) -> None:
+        """Calibrate tonight as the run says, whatever the loaded checkpoint was fitted under."""
+        self.calibration = cfg.calibration
+
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
         """(field, why) when `cfg` asks what this student cannot do, else None."""

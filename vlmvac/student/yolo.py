@@ -22,6 +22,7 @@ import torch
 from vlmvac.student.familiarity import Familiarity, familiarity_of, fit_familiarity
 from vlmvac.student.train import TrainStats
 from vlmvac.student.yolo_ckpt import read_familiarity, save_unfitted, write_familiarity
+from vlmvac.student.yolo_recipe import recipe_overrides
 from vlmvac.student.yolo_setup import INSTALL_HINT, import_ultralytics, torch_globals
 from vlmvac.tools.export import export_yolo
 from vlmvac.types import CLASS_NAMES, Detections, Label
@@ -52,6 +53,7 @@ class YoloStudent:
         *,
         batch_size: int = 16,
         warn_random_init: bool = True,
+        recipe: str = "ultralytics",
     ):
         if image_size % 32:
             raise ValueError(
@@ -61,6 +63,8 @@ class YoloStudent:
         self.image_size = image_size
         self.device = device
         self.batch_size = batch_size
+        recipe_overrides(recipe, batch_size)  # an unknown name fails here, not at night
+        self.recipe = recipe
         self._dir = Path(tempfile.mkdtemp(prefix="vlmvac-yolo-"))
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._dir, ignore_errors=True)
         self._weights: Path | None = None  # the .pt behind self.model (None: built from yaml)
@@ -318,6 +322,7 @@ class YoloStudent:
                 name="train",
                 verbose=progress,
             )
+            kwargs.update(recipe_overrides(self.recipe, kwargs["batch"]))
             if max_seconds is not None:
                 kwargs["time"] = max_seconds / 3600
             t0 = time.perf_counter()
@@ -366,7 +371,14 @@ class YoloStudent:
         """The run's base: the user's weights (e.g. COCO yolov8n.pt) with a new 2-class head,
         else `base`, pretrained on the pretraining world (`vlmvac pretrain`), else the yaml."""
         weights = cfg.student_weights or base
-        return cls(weights=weights, image_size=cfg.image_size, device=cfg.device)
+        return cls(
+            weights=weights, image_size=cfg.image_size, device=cfg.device, recipe=cfg.yolo_recipe
+        )
+
+    def follow_run(self, cfg: RunConfig) -> None:
+        """Train tonight by the run's recipe, whatever the loaded checkpoint was trained by."""
+        recipe_overrides(cfg.yolo_recipe, self.batch_size)
+        self.recipe = cfg.yolo_recipe
 
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
