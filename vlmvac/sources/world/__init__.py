@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from vlmvac.config import DEFAULT_ROBOT
 from vlmvac.registry import Registry
 from vlmvac.sources.base import DayFrames
-from vlmvac.sources.world.home import Home
+from vlmvac.sources.world.home import Home, rare_categories
 from vlmvac.sources.world.large.world import LARGE
 from vlmvac.sources.world.mosaic import save_mosaic
 from vlmvac.sources.world.paper.floors import ROOMS
@@ -53,6 +53,7 @@ __all__ = [
     "home_for",
     "make_day",
     "make_frames",
+    "rare_categories",
     "render_frame",
     "room_categories",
     "room_for_day",

@@ -36,3 +36,12 @@ class Home:
     def room_items(self, room: str) -> tuple[str, ...]:
         """The room's specific categories (4 in the paper's world)."""
         return dict(self.items)[room]
+
+
+def rare_categories(home: Home, max_rooms: int = 2) -> frozenset[str]:
+    """The home's specific categories found in at most `max_rooms` of its rooms (never common)."""
+    rooms: dict[str, int] = {}
+    for _room, categories in home.items:
+        for c in set(categories):
+            rooms[c] = rooms.get(c, 0) + 1
+    return frozenset(c for c, n in rooms.items() if n <= max_rooms and c not in home.common)
