@@ -135,6 +135,9 @@ def test_reproduce_in_the_large_world_pairs_methods_and_sweeps_buffers(tmp_path,
     assert set(out["by_size"]) <= {"small", "large"} and out["by_size"]
     assert all(set(v) == {"replay", "naive"} for v in out["by_size"].values())
     assert len(out["by_floor"]) >= 1
+    # a rare-item recall per method and seed (JSON keys are str; None: no rare item was seen)
+    assert out["rare_recall"].keys() == {"replay", "naive"}
+    assert all(v.keys() == {"0", "1"} for v in out["rare_recall"].values())
     # the sweep reruns only the buffered methods, under their own run ids
     assert out["buffer_sizes"].keys() == {"8", "4"} and out["buffer_sizes"]["4"].keys() == {
         "replay"

@@ -1,6 +1,14 @@
-"""Rare items: the categories in at most 2 rooms of a home."""
+"""Rare items: the categories in at most 2 rooms of a home, and the student's recall on them."""
 
+import numpy as np
+import pytest
+from tiny import tiny_config
+
+from vlmvac.analysis.stats import compare, rare_recall, run_scored
+from vlmvac.metrics.detection import evaluate
+from vlmvac.pipeline.day import Day
 from vlmvac.sources.world import Home, home_for, rare_categories
+from vlmvac.types import AVOID, Detections, Label
 
 
 def _home(items: dict[str, tuple[str, ...]], common: tuple[str, ...] = ("dust",)) -> Home:
@@ -28,3 +36,47 @@ def test_large_world_homes_have_rare_categories():
         rooms = {c: sum(c in items for _, items in home.items) for c in rare}
         assert len(rare) == 18 and set(rooms.values()) == {2}
         assert not rare & set(home.common)
+
+
+def _lab(item: str, boxes: list) -> Label:
+    return Label(
+        item, "avoid", len(boxes), "oak", np.asarray(boxes, np.float32), np.full(len(boxes), AVOID)
+    )
+
+
+def _dets(boxes: list, scores: list) -> Detections:
+    return Detections(
+        np.asarray(boxes, np.float32).reshape(-1, 4),
+        np.asarray(scores, np.float32),
+        np.full(len(scores), AVOID),
+    )
+
+
+def test_rare_recall_counts_only_rare_items_at_the_gate():
+    scored = [
+        (_lab("ring", [[0, 0, 10, 10]]), _dets([[0, 0, 10, 10]], [0.95])),  # found
+        (_lab("sock", [[0, 0, 10, 10]]), _dets([[0, 0, 10, 10]], [0.5])),  # below the gate
+        (_lab("shoe", [[0, 0, 20, 20]]), _dets([], [])),  # missed, but not rare
+    ]
+    assert rare_recall(scored, {"ring", "sock"}) == pytest.approx(0.5)
+    assert rare_recall(scored, {"ring", "sock"}, conf=0.4) == pytest.approx(1.0)
+    assert rare_recall(scored, {"shoe"}) == 0.0
+    assert rare_recall(scored, {"cable"}) is None  # rare, but never on the floor
+    no_rare = _home({"oak": ("shoe",), "tile": ("shoe",), "rug": ("shoe",)})
+    assert rare_recall(scored, rare_categories(no_rare)) is None
+
+
+def test_compare_gives_each_runs_rare_recall(tmp_path):
+    # conf 0 at the gate: every stored box counts, so the untrained student's recall is not just 0
+    cfg = tiny_config(
+        tmp_path, world="large", base="scratch", gate_threshold=0.0, holdout_frames=0, seed=1
+    )
+    Day.run(cfg, 1)
+    rare = rare_categories(home_for(cfg.robot_id, cfg.seed, cfg.world))
+    every = run_scored(tmp_path, cfg.run_id)
+    scored = [(lab, d) for lab, d in every if lab.item in rare]
+    assert len(scored) < len(every)  # day 1 shows rare items and others
+    want = evaluate([d for _, d in scored], [lab for lab, _ in scored], conf=0.0).recall
+    assert 0 < want < 1  # some rare items found and some missed: a wrong filter would show
+    got = compare(tmp_path, [cfg], (1, 1))["rare_recall"]
+    assert got == {cfg.method: {cfg.seed: pytest.approx(want)}}

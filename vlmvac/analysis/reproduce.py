@@ -1,7 +1,8 @@
 """The results of `vlmvac reproduce`, read from its storage once its runs are done.
 
 Table I of the runs, and beyond the paper's world the paired comparisons, F1 by item size and
-floor and the buffer-size sweep. Nothing runs here: the flows run the days, this reads them.
+floor, recall on rare items and the buffer-size sweep. Nothing runs here: the flows run the days,
+this reads them.
 """
 
 from __future__ import annotations

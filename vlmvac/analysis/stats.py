@@ -1,11 +1,12 @@
 """Statistics across seeds and within runs: paired differences of two methods with a t interval,
-and F1 per item size class and per floor from the stored predictions of the `frames` table."""
+and F1 per item size class and per floor and recall on rare items from the stored predictions of
+the `frames` table."""
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,6 +149,16 @@ def by_floor(scored: Sequence[tuple[Label, Detections]], conf: float = 0.9) -> d
     return f1_by(scored, lambda lab: lab.floor, conf)
 
 
+def rare_recall(
+    scored: Sequence[tuple[Label, Detections]], rare: Collection[str], conf: float = 0.9
+) -> float | None:
+    """Recall on the frames whose truth item is in `rare` (None: no such category or frame)."""
+    if not rare:
+        return None
+    group = f1_by(scored, lambda lab: "rare" if lab.item in rare else None, conf).get("rare")
+    return None if group is None else group.recall
+
+
 def run_scored(
     storage: StoragePath | str,
     run_id: str,
@@ -234,9 +245,12 @@ def compare(
     group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed) on
     `days`, and the same on the revisit days alone (`revisit`: a room the run had seen before,
     where a buffer can help; a first visit scores what the base and the other rooms taught);
-    `paired_holdout` pairs the final held-out F1 over every room seen. metrics and holdout: the
-    storage's daily_metrics and holdout rows when the caller has them (else they are read)."""
+    `paired_holdout` pairs the final held-out F1 over every room seen; `rare_recall` (method ->
+    seed -> recall at the gate on `days`) scores the items of the home's `rare_categories`, None
+    where it has none. metrics and holdout: the storage's daily_metrics and holdout rows when the
+    caller has them (else they are read)."""
     from vlmvac.analysis.load import load_holdout, load_metrics
+    from vlmvac.sources.world import home_for, rare_categories
 
     ids = {c.run_id for c in runs}
     metrics = load_metrics(storage) if metrics is None else metrics
@@ -251,9 +265,14 @@ def compare(
     floors: dict[str, dict[str, list[float]]] = {}
     sizes_back: dict[str, dict[str, list[float]]] = {}
     floors_back: dict[str, dict[str, list[float]]] = {}
+    rare: dict[str, dict[int, float | None]] = {}
     cache: dict = {}
     for c in runs:
         scored = run_scored(storage, c.run_id, days, cache)
+        home = home_for(c.robot_id, c.seed, c.world)
+        rare.setdefault(c.method, {})[c.seed] = rare_recall(
+            scored, rare_categories(home), c.gate_threshold
+        )
         scored_back = run_scored(storage, c.run_id, days, cache, again.get(c.run_id, set()))
         for table, groups in (
             (sizes, by_size(scored, c.gate_threshold)),
@@ -289,6 +308,7 @@ def compare(
         "paired_holdout": paired_against(held, reference),
         "by_size": means(sizes),
         "by_floor": means(floors),
+        "rare_recall": rare,
         "revisit": revisit,
     }
 
