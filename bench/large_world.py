@@ -6,8 +6,9 @@ python bench/large_world.py --from-json study.log                 # tables of a 
 
 Runs `vlmvac reproduce --world large --format json` (12 epochs a night for every method, buffer
 300 unless told otherwise; options it does not know go to reproduce) and prints its wall time
-and load, then Table I, the paired comparisons and F1 by size and floor as markdown, from the
-JSON line reproduce prints last. With --from-json it only reads that line from a file.
+and load, then Table I, the paired comparisons, F1 by size and floor and recall on rare items as
+markdown, from the JSON line reproduce prints last. With --from-json it only reads that line from
+a file.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def _f(v: float | None) -> str:
 
 
 def markdown(out: dict) -> str:
-    """Table I, the paired comparisons and F1 by size and floor of a reproduce JSON line."""
+    """Table I, the paired comparisons, F1 by size and floor and rare recall of a reproduce line."""
     days = out.get("eval_days", [4, 30])
     back = out.get("revisit", {})
     first = next(iter(out["methods"].values()), {})
@@ -74,10 +75,28 @@ def markdown(out: dict) -> str:
             lines += ["|---|" + "---|" * len(methods)]
             for g, per in table.items():
                 lines.append(f"| {g} | " + " | ".join(_f(per.get(m)) for m in methods) + " |")
+    lines += rare_table(out.get("rare_recall", {}), days)
     for key in ("buffer_sizes", "buffer_sizes_revisit"):
         if len(out.get(key, {})) > 1:
             lines += ["", f"{key}: {json.dumps(out[key])}"]
     return "\n".join(lines)
+
+
+def rare_table(rare: dict, days: list[int]) -> list[str]:
+    """Recall on rare items per method and seed, and its mean over the seeds that have one."""
+    seeds = sorted({s for per in rare.values() for s in per}, key=int)
+    if not seeds:
+        return []
+    scope = f"days {days[0]}-{days[1]}"
+    lines = ["", f"Recall at the gate on rare items (in at most 2 of the home's rooms), {scope}:"]
+    lines += [""]
+    lines += ["| method | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |"]
+    lines += ["|---|" + "---|" * (len(seeds) + 1)]
+    for m, per in rare.items():
+        got = [v for v in per.values() if v is not None]
+        mean = sum(got) / len(got) if got else None
+        lines.append(f"| {m} | " + " | ".join(_f(per.get(s)) for s in seeds) + f" | {_f(mean)} |")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

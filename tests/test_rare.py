@@ -1,5 +1,8 @@
 """Rare items: the categories in at most 2 rooms of a home, and the student's recall on them."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 from tiny import tiny_config
@@ -9,6 +12,8 @@ from vlmvac.metrics.detection import evaluate
 from vlmvac.pipeline.day import Day
 from vlmvac.sources.world import Home, home_for, rare_categories
 from vlmvac.types import AVOID, Detections, Label
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _home(items: dict[str, tuple[str, ...]], common: tuple[str, ...] = ("dust",)) -> Home:
@@ -80,3 +85,17 @@ def test_compare_gives_each_runs_rare_recall(tmp_path):
     assert 0 < want < 1  # some rare items found and some missed: a wrong filter would show
     got = compare(tmp_path, [cfg], (1, 1))["rare_recall"]
     assert got == {cfg.method: {cfg.seed: pytest.approx(want)}}
+
+
+def test_large_world_bench_prints_rare_recall():
+    spec = importlib.util.spec_from_file_location("large_world", ROOT / "bench" / "large_world.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    rare = {"replay": {"0": 0.5, "1": 0.7}, "random": {"0": 0.4, "1": None}}
+    lines = bench.rare_table(rare, [4, 30])
+    assert "| method | seed 0 | seed 1 | mean |" in lines
+    assert "| replay | 0.500 | 0.700 | 0.600 |" in lines
+    assert "| random | 0.400 | - | 0.400 |" in lines
+    assert bench.rare_table({}, [4, 30]) == []
+    page = bench.markdown({"methods": {}, "eval_days": [4, 30], "rare_recall": rare})
+    assert "Recall at the gate on rare items" in page and "| replay | 0.500 |" in page
