@@ -18,7 +18,7 @@ import threading
 from pathlib import Path
 
 from vlmvac.config import PAPER_METHODS
-from vlmvac.errors import ClearError
+from vlmvac.errors import ClearError, UsageError
 from vlmvac.pool.layout import StorageError
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location, no_space
@@ -415,9 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(name).addFilter(no_traceback)
     try:
         return args.func(args)
-    except (LookupError, ValueError, StorageError, FileNotFoundError) as e:  # a missing run or day
-        if not isinstance(e, (LookupError, StorageError)) and args.command not in _LOOKUPS:
-            raise
+    except (LookupError, UsageError, StorageError) as e:  # a missing run or day
         print(f"vlmvac {args.command}: {escape_controls(str(e).strip(chr(39)))}", file=sys.stderr)
         return 2
     except Exception as e:
@@ -441,10 +439,6 @@ def main(argv: list[str] | None = None) -> int:
 
 # Commands that start no process (no Prefect server, no Dask worker): no watchdog to start.
 _NO_CHILDREN = ("sql", "report", "migrate")
-
-# Commands whose ValueError is the user's bad --run or --day, said in one line.
-_LOOKUPS = ("predict", "export")
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

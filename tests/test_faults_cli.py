@@ -509,6 +509,53 @@ def test_a_full_disk_at_run_time_is_one_line_naming_the_storage(
     assert len(err.splitlines()) == 1 and "no space left" in err and str(tmp_path) in err, err
 
 
+def test_a_usage_error_is_one_line_exit_2_in_any_command(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import flows.cli
+    from vlmvac.errors import UsageError
+
+    def bad(args):
+        raise UsageError("no such thing\x1b[31m")
+
+    monkeypatch.setattr(flows.cli, "cmd_sql", bad)
+    assert main(["sql", "SELECT 1", "--storage", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err == "vlmvac sql: no such thing\\x1b[31m\n", err
+
+
+@pytest.mark.parametrize("command", ["predict", "export"])
+def test_a_plain_value_error_in_predict_or_export_is_a_bug_not_a_usage_error(
+    command: str, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    import vlmvac.pipeline.runs
+    import vlmvac.tools.export
+
+    def bug(*a, **k):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(vlmvac.pipeline.runs, "run_config", bug)
+    monkeypatch.setattr(vlmvac.tools.export, "buffer_training_set", bug)
+    args = [str(tmp_path / "x.png") if command == "predict" else str(tmp_path / "out")]
+    with pytest.raises(ValueError, match="broadcast"):
+        main([command, *args, "--run", "r", "--day", "1", "--storage", str(tmp_path)])
+    assert capsys.readouterr().err == ""
+
+
+def test_predict_before_its_day_ran_is_one_line_exit_2(tmp_path: Path, capsys, monkeypatch) -> None:
+    from tiny import tiny_config
+
+    import vlmvac.pipeline.runs
+
+    cfg = tiny_config(tmp_path, method="naive", base="scratch")
+    monkeypatch.setattr(vlmvac.pipeline.runs, "run_config", lambda storage, run_id: cfg)
+    argv = ["predict", str(tmp_path / "x.png"), "--run", cfg.run_id, "--day", "2"]
+    assert main([*argv, "--storage", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("vlmvac predict: no student checkpoint")
+    assert f"for run {cfg.run_id} day 2 at " in err and err.endswith("run day 2 first"), err
+
+
 def _disk_fills_at(n: int, monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """From the n-th fsync on, the disk is full (ENOSPC, as a full disk reports a write's blocks
     at fsync); the calls so far."""

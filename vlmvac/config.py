@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
+from vlmvac.errors import UsageError
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location
 
@@ -43,7 +44,7 @@ HOUR, WEEK = 3600.0, 7 * 24 * 3600.0
 MAX_ERROR_SCALE = 3.0
 
 
-class ConfigError(ValueError):
+class ConfigError(UsageError):
     """A field of a RunConfig with a value it cannot take; the message names the valid ones."""
 
     def __init__(self, field: str, message: str):
@@ -52,9 +53,9 @@ class ConfigError(ValueError):
 
 
 def check_run_id(run_id: str) -> str:
-    """`run_id` if it is safe as a directory name (letters, digits, . _ -), else ValueError."""
+    """`run_id` if it is safe as a directory name (letters, digits, . _ -), else UsageError."""
     if not isinstance(run_id, str) or not RUN_ID_RE.fullmatch(run_id):
-        raise ValueError(f"bad run_id {run_id!r}: use letters, digits, '.', '_' or '-' (not first)")
+        raise UsageError(f"bad run_id {run_id!r}: use letters, digits, '.', '_' or '-' (not first)")
     return run_id
 
 

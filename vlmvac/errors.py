@@ -7,3 +7,8 @@ class ClearError(Exception):
     """An error whose message tells the user everything (a day that stopped asking, a damaged
     partition, a full disk): the CLI prints it in one line and Prefect's run logs keep it
     without its traceback."""
+
+
+class UsageError(ValueError):
+    """Bad input from the user (a run id that cannot be one, a day not run yet): the CLI says it
+    in one line and exits 2, whichever command met it."""

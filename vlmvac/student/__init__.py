@@ -6,7 +6,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from vlmvac.config import RunConfig
-from vlmvac.errors import ClearError
+from vlmvac.errors import ClearError, UsageError
 from vlmvac.registry import Registry
 from vlmvac.storage import (
     StoragePath,
@@ -93,7 +93,7 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
         return make_student(cfg, cls)
     path = checkpoint_path(cfg, day)
     if not path.exists():
-        raise FileNotFoundError(
+        raise MissingCheckpoint(
             f"no student checkpoint for run {cfg.run_id} day {day} at {path}: run day {day} first"
         )
     try:
@@ -109,6 +109,10 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
     if hasattr(student, "calibration"):  # tonight's fit follows the run, not an older file
         student.calibration = cfg.calibration
     return student
+
+
+class MissingCheckpoint(UsageError, FileNotFoundError):
+    """No student checkpoint for a day that has not been run."""
 
 
 class CheckpointError(ClearError, RuntimeError):
