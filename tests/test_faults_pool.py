@@ -150,6 +150,35 @@ def test_a_damaged_partition_names_itself_only_where_it_is_read(
     assert pool.read("daily_metrics").num_rows == 4
 
 
+def test_an_error_names_the_damaged_partition_by_its_whole_path(tmp_path: Path) -> None:
+    from vlmvac.pool.damage import damage_named
+    from vlmvac.storage import RemotePath
+
+    def part(root: object, day: int) -> str:
+        return f"{root}/pool/frames/robot_id=robot-0/run_id=replay-s0/day={day}/part-0.parquet"
+
+    one, ten = (DamagedPartitionError(part(tmp_path, d), "truncated") for d in (1, 10))
+    # the failing view of a damaged table repeats its error; DuckDB's own errors quote the file
+    assert (
+        damage_named(duckdb.InvalidInputException(f"Invalid Input Error: {ten}"), [one, ten]) is ten
+    )
+    assert (
+        damage_named(duckdb.InvalidInputException(f"Invalid Input Error: {one}"), [ten, one]) is one
+    )
+    quoted = duckdb.IOException(f"No magic bytes found at end of file '{part(tmp_path, 10)}'")
+    assert damage_named(quoted, [one]) is None and damage_named(quoted, [one, ten]) is ten
+    dotted = duckdb.IOException(f"No magic bytes found at end of file '{part(tmp_path / '.', 1)}'")
+    assert damage_named(dotted, [ten, one]) is one
+    # a file under another root that ends with the damaged one's path is not it
+    moved = duckdb.IOException(f"file '{part(Path('/old') / str(tmp_path).lstrip('/'), 1)}'")
+    assert damage_named(moved, [one]) is None
+    s3 = DamagedPartitionError(RemotePath(part("s3://b", 1)), "truncated")
+    fsspec = duckdb.IOException(f"Could not open Parquet input source '{part('b', 1)}'")
+    assert damage_named(fsspec, [s3]) is s3
+    pa_error = duckdb.IOException(f"Could not open Parquet input source '{part('ab', 1)}'")
+    assert damage_named(pa_error, [s3]) is None
+
+
 def test_damage_inside_a_file_is_found_when_a_scan_fails(storage: Path) -> None:
     bad = (
         storage

@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import os
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import duckdb
@@ -18,11 +18,18 @@ from vlmvac.storage import RemotePath, StoragePath, location
 from .layout import PART, partition_glob
 from .schema import TABLES
 
-# a partition file named in a DuckDB error message (absolute, or relative to the storage root)
+# a partition file named in a DuckDB or pyarrow error message (absolute, or relative to the
+# storage root)
 _FILE_IN_MESSAGE = re.compile(
     r"""['"]((?:[^'"]*/)?pool/[^'"/]+/robot_id=[^'"/]+/run_id=[^'"/]+/day=\d+/"""
     + re.escape(PART)
     + r""")['"]"""
+)
+# the file a DamagedPartitionError names, repeated by a failing view's error() unquoted
+_FILE_IN_DAMAGE = re.compile(
+    r"damaged pool file (.+?/pool/[^/]+/robot_id=[^/]+/run_id=[^/]+/day=\d+/"
+    + re.escape(PART)
+    + r") \(table "
 )
 # DuckDB errors that a damaged file (not a user's SQL) can raise while scanning
 _SCAN_ERRORS = (
@@ -51,6 +58,30 @@ class DamagedPartitionError(ClearError, RuntimeError):
             f"day {self.day}, robot {self.robot_id}): {reason}; move it out of the pool and "
             "re-run that day"
         )
+
+
+def files_named(message: str) -> list[str]:
+    """The partition files an error message names, as written there (fsspec names an object
+    without its `s3://`)."""
+    return [m.group(1) for rx in (_FILE_IN_MESSAGE, _FILE_IN_DAMAGE) for m in rx.finditer(message)]
+
+
+def same_file_key(path: str | os.PathLike | RemotePath) -> str:
+    """`path` as two names of one file compare equal: no protocol, no `.` or `//`."""
+    if isinstance(path, RemotePath):
+        return path.path
+    text = os.fspath(path)
+    _, sep, rest = text.partition("://")
+    return rest.strip("/") if sep else os.path.normpath(text)
+
+
+def damage_named(
+    exc: BaseException, damaged: Iterable[DamagedPartitionError]
+) -> DamagedPartitionError | None:
+    """The one of `damaged` whose file error `exc` names, by the whole path: day=1 is never
+    day=10, nor `/pool/...` the end of `/old/pool/...`."""
+    named = {same_file_key(p) for p in files_named(str(exc))}
+    return next((d for d in damaged if same_file_key(d.path) in named), None)
 
 
 def damage_of(

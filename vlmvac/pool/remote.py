@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 
 from vlmvac.storage import RemotePath, arrow_filesystem
 
-from .damage import DamagedPartitionError, file_problem
+from .damage import DamagedPartitionError, file_problem, files_named, same_file_key
 from .layout import PART, StorageError
 from .schema import TABLES
 
@@ -124,10 +124,10 @@ def remote_damage(
     A file named in the message is read again to be sure; otherwise each file's footer is read
     (this is the error path only).
     """
-    message = str(exc)
+    named = {same_file_key(p) for p in files_named(str(exc))}
     for data in datasets.values():
         for path in data.files:
-            if path in message:
+            if same_file_key(path) in named:
                 why = _unreadable(data.filesystem, path)
                 if why:
                     return DamagedPartitionError(f"{root.protocol}://{path}", why)

@@ -18,7 +18,7 @@ import duckdb
 from vlmvac.storage import RemotePath, location, sql_path
 
 from .catalog import create_views, empty_select, tables_in
-from .damage import DamagedPartitionError, damage_of
+from .damage import DamagedPartitionError, damage_named, damage_of
 from .layout import check_storage, sql_literal
 from .schema import TABLES
 
@@ -306,7 +306,7 @@ def query_readonly(
             except duckdb.Error as e:
                 if stopper.reason:
                     raise QueryStopped(f"query stopped: {stopper.reason}") from None
-                known = next((d for d in damaged.values() if str(d) in str(e)), None)
+                known = damage_named(e, damaged.values())
                 if remote:
                     known = arrow.remote_damage(root, e, datasets)
                 err = known or (None if remote else damage_of(root, e, tables_in(query)))

@@ -18,7 +18,7 @@ from vlmvac.config import DEFAULT_ROBOT, check_run_id
 from vlmvac.storage import RemotePath, StoragePath, location, register, space_checked
 
 from . import catalog
-from .damage import DamagedPartitionError, check_schemas, damage_of
+from .damage import DamagedPartitionError, check_schemas, damage_named, damage_of
 from .layout import PART, check_layout, has_files, partition_glob, sql_literal, table_glob
 from .schema import schema_for, to_table
 
@@ -210,7 +210,7 @@ class Pool:
             except duckdb.Error as e:
                 if isinstance(e, duckdb.IOException) and not attempt:
                     continue  # a partition removed between glob and open: retry once
-                known = next((d for d in damaged.values() if str(d) in str(e)), None)
+                known = damage_named(e, damaged.values())
                 err = known or damage_of(self.root, e, tables)
                 if err is not None:
                     raise err from None
