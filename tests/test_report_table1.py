@@ -9,7 +9,7 @@ import pytest
 from vlmvac.analysis.artifacts import table_one_markdown
 from vlmvac.analysis.html import table_one_html
 from vlmvac.analysis.report import table_one, table_one_rows
-from vlmvac.analysis.table1 import MISSING, PAPER_F1, TableOne, pm
+from vlmvac.analysis.table1 import MISSING, PAPER_F1, TableOne, cell, pm
 
 
 def _row(method, seed, day, f1, paper=None):
@@ -42,6 +42,27 @@ def test_pm_is_mean_plus_minus_std_with_one_missing_mark():
     assert pm(0.5, 0.0125) == "0.500 ± 0.013"
     assert pm(0.5, None) == pm(0.5, float("nan")) == "0.500"
     assert pm(None, 0.1) == pm(float("nan"), 0.1) == MISSING == "-"
+
+
+def test_a_cell_is_written_one_way():
+    assert cell(None) == cell(float("nan")) == MISSING and cell(float("nan"), nan="nan") == "nan"
+    assert cell(0.12345) == "0.123" and cell(99.9994) == "99.999" and cell(1234.5) == "1234"
+    assert cell(3) == "3" and cell("a|b") == "a|b" and cell(True) == "True"
+
+
+def test_every_rendering_writes_table_ones_cells_with_cell():
+    table = TableOne.build([{**r, "energy_j": 1234.5 + r["seed"]} for r in _rows(9)])
+    text = {line.split()[0]: line for line in table_one(table).splitlines()[2:]}
+    md = {line.split(" | ")[0][2:]: line for line in table_one_markdown(table).splitlines()[2:]}
+    page = table_one_html(table)
+    for r in table.rows:
+        energy, holdout = cell(r.energy_j_per_day), cell(r.holdout_f1)
+        assert energy.isdigit() and holdout == MISSING, (energy, holdout)
+        assert f" {energy} " in text[r.method] and f"| {energy} |" in md[r.method]
+        assert md[r.method].endswith(f"| {holdout} |")
+        assert text[r.method].endswith(f" {cell(r.holdout_f1, nan='nan')}")  # text's own NaN
+        tds = re.search(f'<tr data-method="{r.method}">(.*?)</tr>', page).group(1)
+        assert f">{energy}</td>" in tds and tds.endswith(f">{holdout}</td>")
 
 
 def test_every_rendering_takes_the_window_and_names_from_the_model():

@@ -11,7 +11,7 @@ import math
 import re
 
 from vlmvac.analysis import figures, load, report
-from vlmvac.analysis.table1 import MISSING, TableOne, missing
+from vlmvac.analysis.table1 import TableOne, cell
 from vlmvac.storage import StoragePath
 
 DAY_COLUMNS = (
@@ -83,11 +83,7 @@ def day_table(row: dict) -> list[dict]:
 
 def _cell(v: object) -> str:
     """A markdown table cell."""
-    if missing(v):
-        return MISSING
-    if isinstance(v, float):
-        return f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}"
-    return str(v).replace("|", "\\|")
+    return cell(v).replace("|", "\\|")
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:

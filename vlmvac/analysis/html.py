@@ -20,7 +20,7 @@ import numpy as np
 
 from vlmvac.analysis import figures, load, report
 from vlmvac.analysis.forgetting import accuracy_matrix, forgetting_by_run
-from vlmvac.analysis.table1 import COLUMNS, EVAL_DAYS, MISSING, TableOne
+from vlmvac.analysis.table1 import COLUMNS, EVAL_DAYS, TableOne, cell
 from vlmvac.storage import StoragePath, location
 
 if TYPE_CHECKING:
@@ -83,20 +83,10 @@ def figure_png(fig: Figure) -> bytes:
     return buf.getvalue()
 
 
-def _fmt(v: object, digits: int = 3) -> str:
-    if v is None:
-        return MISSING
-    if isinstance(v, float):
-        if np.isnan(v):
-            return MISSING
-        return f"{v:.{digits}f}" if abs(v) < 100 else f"{v:.0f}"
-    return str(v)
-
-
 def _td(v: object, cls: str = "") -> str:
     num = isinstance(v, (int, float)) and not isinstance(v, bool)
     classes = " ".join(c for c in (cls, "num" if num else "") if c)
-    return f'<td class="{classes}">{_e(_fmt(v))}</td>' if classes else f"<td>{_e(_fmt(v))}</td>"
+    return f'<td class="{classes}">{_e(cell(v))}</td>' if classes else f"<td>{_e(cell(v))}</td>"
 
 
 def _table(header: list[str], body: Iterable[str], table_id: str = "") -> str:
@@ -171,8 +161,8 @@ def heatmaps_html(holdout: list[dict]) -> str:
         png = figure_png(heatmap_figure(a, days, rooms, f"{run}: held-out F1"))
         c = cl[run]
         cap = (
-            f"forgetting {_fmt(c['forgetting'])} · BWT {_fmt(c['bwt'])} · "
-            f"final mean {_fmt(c['average_accuracy'])}"
+            f"forgetting {cell(c['forgetting'])} · BWT {cell(c['bwt'])} · "
+            f"final mean {cell(c['average_accuracy'])}"
         )
         out.append(
             f'<figure><img src="{data_uri(png)}" alt="{_e(run)} forgetting heatmap">'
@@ -213,7 +203,7 @@ def thumbnail(
 
 def _answer(e: dict) -> str:
     """The teacher's answer in the paper's `item, action, count, floor` form."""
-    return ", ".join(_fmt(e.get(k)) for k in ("item", "action", "count", "floor"))
+    return ", ".join(cell(e.get(k)) for k in ("item", "action", "count", "floor"))
 
 
 def latest_buffer(pool: Pool, run_id: str) -> tuple[int | None, list[dict]]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from vlmvac.analysis.figures import plot
 from vlmvac.analysis.load import build_table, load_metrics
-from vlmvac.analysis.table1 import COLUMNS, TEACHER_COLUMNS, TableOne, mean_std
+from vlmvac.analysis.table1 import COLUMNS, TEACHER_COLUMNS, TableOne, cell, mean_std
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location
 
@@ -32,11 +32,7 @@ def format_table(header: list[str], rows: list[list]) -> str:
 
 
 def _fmt(c) -> str:
-    if c is None:
-        return "-"
-    if isinstance(c, float):
-        return "nan" if np.isnan(c) else f"{c:.3f}" if abs(c) < 100 else f"{c:.0f}"
-    return escape_controls(str(c))
+    return escape_controls(cell(c, nan="nan"))
 
 
 def table_one(table: TableOne) -> str:

@@ -1,8 +1,9 @@
 """The paper's Table I as one model, built once from `daily_metrics` rows.
 
 `TableOne.build` averages each method over the day window and the seeds; `grid` gives the cells
-of any choice of columns to the text, markdown and HTML renderers, and `to_json` the machine-
-readable table of `vlmvac reproduce --format json`.
+of any choice of columns to the text, markdown and HTML renderers, `cell` and `pm` write each
+cell for all of them, and `to_json` the machine-readable table of `vlmvac reproduce --format
+json`.
 """
 
 from __future__ import annotations
@@ -98,6 +99,18 @@ def query_blocks(last_day: int) -> tuple[tuple[int, int], ...]:
 def missing(v: object) -> bool:
     """True for None and NaN: a value Table I has not got."""
     return v is None or (isinstance(v, float) and math.isnan(v))
+
+
+def cell(v: object, nan: str = MISSING) -> str:
+    """A cell as every renderer writes it: MISSING for None, `nan` for NaN, a float to 3 decimals
+    (whole from 100 on), anything else as `str`; each renderer escapes it for its medium."""
+    if v is None:
+        return MISSING
+    if isinstance(v, float):
+        if math.isnan(v):
+            return nan
+        return f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}"
+    return str(v)
 
 
 def pm(mean: float | None, std: float | None) -> str:
