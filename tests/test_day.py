@@ -201,4 +201,6 @@ def test_a_strategy_that_needs_uncertainty_gets_the_gating_students(tmp_path, mo
     assert rows[1]["train_samples"] > 0
     day2 = seen[-1]
     assert day2 is not None and len(day2) and np.all((day2 >= 0) & (day2 <= 1))
-    assert len(np.unique(day2)) > 1  # a trained student's confidences, not the no-student 1s
+    # a trained student's confidences, not the no-student 1s (a student of one tiny night may
+    # give every frame the same one)
+    assert np.all(day2 < 1.0)
