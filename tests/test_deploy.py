@@ -77,7 +77,9 @@ def worker(prefect_server, tmp_path):
         yield start, tmp_path / "worker.log"
     finally:
         for proc in procs:
-            stop_process(proc)
+            # the test has seen the nights it needs: a worker that takes its SIGTERM slowly
+            # (30 s here) is killed after 5
+            stop_process(proc, timeout_s=5)
         log.close()
 
 
