@@ -3,7 +3,8 @@
 `vlmvac.pipeline.day.Day.run(cfg, day)` runs a day; here it runs under Prefect in two ways, with
 the same backends (the API key from its Secret block, the fleet's teacher throttle), artifacts
 and summary log line: `day_flow`, the `operating-day` flow with a task per step, and
-`day_in_task`, the whole day inside the caller's task. `nightly` runs a run's next day.
+`day_in_task`, the whole day inside the caller's task. The flow that fans days out chooses one of
+them once, as a `DayRunner` (`AS_FLOW` or `IN_TASK`). `nightly` runs a run's next day.
 
 python -m flows.day   # runs day 1 of the default replay run under ./storage
 """
@@ -11,6 +12,9 @@ python -m flows.day   # runs day 1 of the default replay run under ./storage
 # No `from __future__ import annotations`: Prefect builds each flow's parameter model from
 # these annotations, and a served run (loaded from the file entrypoint) cannot resolve them as
 # strings (`NightlyModel is not fully defined`).
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from prefect import flow, get_run_logger, task
 from prefect.blocks.system import Secret
@@ -147,6 +151,33 @@ def day_in_task(
     row = Day.run(cfg, day, day_backends(cfg, day), progress=bars, restart=restart)
     _published(cfg, row, progress)
     return row
+
+
+def _day_as_flow(
+    config: dict, day: int, restart: bool = False, progress: Progress | None = None
+) -> dict:
+    """`day_flow` as a plain module-level function: a flow object does not pickle by reference."""
+    return day_flow(config, day, restart=restart, progress=progress)
+
+
+@dataclass(frozen=True)
+class DayRunner:
+    """How a chain runs each of its days, chosen once by the flow that fans them out."""
+
+    run: Callable[..., dict]
+    # A dozen task runs a day, through the Prefect client of the process that runs it: in-process
+    # worker threads suit it, worker processes cost the server more than the day's work.
+    task_per_step: bool
+
+    def __call__(
+        self, config: dict, day: int, restart: bool = False, progress: Progress | None = None
+    ) -> dict:
+        """The day's metrics row."""
+        return self.run(config, day, restart=restart, progress=progress)
+
+
+AS_FLOW = DayRunner(_day_as_flow, task_per_step=True)
+IN_TASK = DayRunner(day_in_task, task_per_step=False)
 
 
 def _published(cfg: RunConfig, row: dict, progress: Progress | None) -> None:

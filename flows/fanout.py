@@ -1,7 +1,8 @@
 """Chains of days side by side: each chain (one run) runs its days once, in day order, on Dask.
 
-`run_chains` is what `backfill --workers K` and `fleet` share. With one worker and no Dask
-address every day runs in this process, and no cluster is started. Otherwise the chains
+`run_chains` is what `backfill --workers K` and `fleet` share, and `run_chain` is the one loop
+over a run's days. With one worker and no Dask address each run's `run_chain` runs in this
+process, one run after another, and no cluster is started. Otherwise the chains
 are submitted through prefect-dask's `DaskTaskRunner`: to a `distributed.LocalCluster` of K
 workers (one thread each) or to an existing scheduler at `dask_address`. Torch's threads, when
 automatic (`--threads 0`), are the fair share of the cores among the chains running at the time
@@ -10,14 +11,14 @@ A chain holds one worker thread from its first day to its last, as in a thread p
 not started yet waits for a free thread, the longest (cumulative) first.
 
 - Days in a task (fleet): worker processes, and each day of a chain is one `chain-day` task
-  (`RUN-day-N`) running `flows.day.day_in_task` (`Day.run` with the day's artifacts and log
+  (`RUN-day-N`) running `flows.day.IN_TASK` (`Day.run` with the day's artifacts and log
   line). Day d+1 is submitted when day d is done, never after a day that failed or was not
   done. On 2 cores the dozen task runs of a day flow cost the temporary server more than the
   day's own work at small sizes (bench/fleet.py: 2 workers over 1, 1.1x with day flows, 1.6x
   without).
 - Day flows (backfill, `fleet --day-flows`): worker threads in this process, as their many task
   runs go through its one Prefect client, and a run's days are one `chain` task (`RUN`,
-  `run_chain`) whose days are `operating-day` flows (`flows.day.day_flow`, a task per step),
+  `run_chain`) whose days are `operating-day` flows (`flows.day.AS_FLOW`, a task per step),
   each reported to the progress as it ends. On `--dask-address` they are `chain-day` tasks, as
   days in a task are.
 
@@ -57,7 +58,7 @@ from vlmvac.pipeline.backends import STRATEGIES
 from vlmvac.pipeline.runs import day_done
 from vlmvac.student.cores import RUNNING, fair_share
 
-from .day import day_flow, day_in_task
+from .day import AS_FLOW, DayRunner
 from .progress import Progress
 
 # What a worker process needs before torch or sklearn load: one thread each, the CLI's marker (so
@@ -71,14 +72,11 @@ def chain_day(
     day: int,
     force: bool,
     previous: dict | None,
-    day_flows: bool = True,
+    run_day: DayRunner = AS_FLOW,
     progress: Progress | None = None,
 ) -> dict:
-    """Day `day` of one run's chain: skipped when done, blocked after a day that is not, else run.
-
-    day_flows: the day is an `operating-day` flow (`day_flow`, a task per step); else
-    `day_in_task`, with the same artifacts and summary log line (a handful of API calls a day
-    instead of a dozen task runs). progress: whether the day draws its own bars. Returns
+    """Day `day` of one run's chain: skipped when done, blocked after a day that is not, else
+    `run_day`. progress: whether the day draws its own bars. Returns
     {run_id, day, status: ran|failed|skipped|blocked, row (the metrics row, when run)}.
     """
     cfg = RunConfig.from_dict(config)
@@ -89,8 +87,7 @@ def chain_day(
     if not force and day_done(cfg, day):
         logger.info("%s day %d already done, skipped (--force redoes it)", run_id, day)
         return {**out, "status": "skipped"}
-    run = day_flow if day_flows else day_in_task
-    row = run(cfg.to_dict(), day, restart=force and day == 1, progress=progress)
+    row = run_day(cfg.to_dict(), day, restart=force and day == 1, progress=progress)
     if row.get("failed"):
         logger.warning(
             "%s day %d: %d teacher request(s) failed, so the day is not done; the run stops "
@@ -133,16 +130,17 @@ def run_chain(
     days: int,
     force: bool,
     progress: Progress,
-    day_flows: bool = True,
+    run_day: DayRunner = AS_FLOW,
     first: int = 1,
 ) -> list[dict]:
     """Days first..days of one run in order, each told to `progress` as it ends; stops after a
-    day not done. Runs on a worker thread of the flow's own process (`progress` is the flow's),
-    counted among the process's running runs, so automatic threads share its cores."""
+    day not done. Runs in the flow's own process (`progress` is the flow's), in the flow's
+    thread or a Dask worker thread, counted among the process's running runs, so automatic
+    threads share its cores."""
     outs, prev = [], None
     with RUNNING.claim():
         for day in range(first, days + 1):
-            prev = chain_day(config, run_id, day, force, prev, day_flows, progress)
+            prev = chain_day(config, run_id, day, force, prev, run_day, progress)
             progress.day_done(run_id, day, prev["row"])
             outs.append(prev)
             if prev["status"] == "failed":
@@ -195,7 +193,7 @@ def run_chains(
     progress: Progress,
     workers: int = 1,
     address: str | None = None,
-    day_flows: bool = True,
+    run_day: DayRunner = AS_FLOW,
 ) -> list[dict]:
     """Days 1..days of every run, each run's days in order, each told to `progress` as it ends;
     the metrics rows of the days run.
@@ -214,17 +212,11 @@ def run_chains(
 
         get_run_logger().info(ensure_teacher_limit(limit))
     if not parallel(workers, address):
-        rows = []
+        outs = []
         for cfg, first in zip(runs, firsts):
-            prev = None
-            for day in range(first, days + 1):
-                prev = chain_day(cfg.to_dict(), cfg.run_id, day, force, prev, day_flows, progress)
-                if prev["status"] == "blocked":
-                    break
-                progress.day_done(cfg.run_id, day, prev["row"])
-                rows += [prev["row"]] if prev["row"] else []
-        return rows
-    return _run_on_dask(runs, firsts, days, force, progress, workers, address, day_flows)
+            outs += run_chain(cfg.to_dict(), cfg.run_id, days, force, progress, run_day, first)
+        return [o["row"] for o in outs if o["row"] is not None]
+    return _run_on_dask(runs, firsts, days, force, progress, workers, address, run_day)
 
 
 def _unfinished(
@@ -256,7 +248,7 @@ def _run_on_dask(
     progress: Progress,
     workers: int,
     address: str | None,
-    day_flows: bool,
+    run_day: DayRunner,
 ) -> list[dict]:
     import dask  # deferred: Dask loads in ~1 s, and one worker runs without it
     from distributed import as_completed
@@ -281,9 +273,10 @@ def _run_on_dask(
     # thread pool: a `chain-day` task wrapping each `operating-day` flow costs the server a few
     # more writes a day (bench/demo_wall.py). Days in a task need no such care and keep a task
     # a day, so a killed worker process costs only its day.
-    whole_runs = day_flows and not address
+    threads = run_day.task_per_step
+    whole_runs = threads and not address
     quiet = dask.config.set(QUIET_DASK) if not address else contextlib.nullcontext()
-    with quiet, dask_runner(workers, address, processes=not day_flows) as runner, worker_settings():
+    with quiet, dask_runner(workers, address, processes=not threads) as runner, worker_settings():
         pending = as_completed(loop=runner.client.loop)
 
         def submit(i: int, day: int, previous: dict | None) -> None:
@@ -291,7 +284,7 @@ def _run_on_dask(
             # the chains running once this one is: the ones in flight, and while some wait, all
             running = min(_threads(runner.client, workers, address), len(where) + 1 + len(waiting))
             config = day_config(cfg, running, address, whole_runs)
-            params = dict(config=config, run_id=cfg.run_id, force=force, day_flows=day_flows)
+            params = dict(config=config, run_id=cfg.run_id, force=force, run_day=run_day)
             params.update(progress=progress)  # pickled as a reference (flows/progress.py)
             if whole_runs:
                 params.update(days=days, first=day)
@@ -331,7 +324,7 @@ def _run_on_dask(
                 if out["status"] in ("ran", "skipped") and day < days:
                     submit(i, day + 1, out)  # the chain keeps its thread
             start_chains()
-        if not address and not day_flows:  # our worker processes exit next: flush them first
+        if not address and not threads:  # our worker processes exit next: flush them first
             try:
                 runner.client.run(_flush_prefect)
             except Exception as e:  # a worker lost now loses only its last log lines

@@ -18,6 +18,7 @@ from vlmvac.pipeline.runs import fleet_runs
 from vlmvac.student import ensure_base
 
 from .artifacts import ProgressArtifact
+from .day import AS_FLOW, IN_TASK
 from .fanout import run_chains
 from .params import RunConfigModel, config_dict
 from .progress import Progress
@@ -61,6 +62,7 @@ def fleet(
     progress = progress or Progress()
     artifact = ProgressArtifact(flow_run.name or "fleet", len(runs) * days)
     with progress.listening(artifact):
-        rows = run_chains(runs, days, force, progress, workers, dask_address, day_flows)
+        run_day = AS_FLOW if day_flows else IN_TASK
+        rows = run_chains(runs, days, force, progress, workers, dask_address, run_day)
     artifact.finish(runs[0])
     return rows
