@@ -21,7 +21,26 @@ from vlmvac.config import PAPER_METHODS
 from vlmvac.errors import ClearError, UsageError
 from vlmvac.pool.layout import StorageError
 from vlmvac.printable import escape_controls
-from vlmvac.storage import StoragePath, location, no_space
+from vlmvac.storage import no_space
+
+from .argtypes import (
+    DAY,
+    PORT,
+    ROBOTS,
+    SEED,
+    SHARE,
+    WORKERS,
+    Number,
+    Numbers,
+    Parser,
+    document_bounds,
+    feature_list,
+    memory_size,
+    not_a_file,
+    pool_url,
+    prefect_name,
+    weights_file,
+)
 
 # `from .` runs flows/__init__.py first: it sets Prefect's offline environment before prefect loads.
 from .commands import (
@@ -40,96 +59,44 @@ from .commands import (
 from .commands_pool import cmd_migrate, cmd_report, cmd_sql
 from .errors import late_server, no_traceback
 from .options import (
-    DAY,
-    NO_PLOTS_HELP,
     PER_RUN,
-    PORT,
-    ROBOTS,
-    SEED,
-    SHARE,
-    WORKERS,
-    Number,
-    Numbers,
-    Parser,
+    add_force,
+    add_format,
+    add_methods,
+    add_nightly,
+    add_no_plots,
     add_run_options,
     add_runs,
     add_storage,
     add_teacher_profile,
     add_workers,
     checked_config,
-    document_bounds,
-    feature_list,
-    field_help,
-    memory_size,
-    method_list,
-    not_a_file,
-    prefect_name,
-    weights_file,
 )
 from .terminal import add_verbosity, configure
+
+Sub = argparse._SubParsersAction  # what each command builder adds its parser to
 
 DEMO_EPOCHS = 6  # the demo's equal budget per night: the paper's protocol, fit for ~10 min
 
 
-def _nightly_options(p: argparse.ArgumentParser) -> None:
-    """What `serve` and `deploy` share: --last-day and every run option but --days."""
-    p.add_argument(
-        "--last-day",
-        type=DAY,
-        default=None,
-        metavar="N",
-        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
-        "a night every firing)",
-    )
-    add_run_options(p, skip=("days",))
-
-
-def pool_url(s: str) -> StoragePath:
-    """`sql`'s --storage: a folder or URL, reached when the query runs (object storage through
-    pyarrow's own client, so no fsspec driver is needed)."""
-    if not s.strip():
-        raise argparse.ArgumentTypeError(
-            "empty: give a folder or s3://BUCKET/PREFIX (an unset shell variable?)"
-        )
-    try:
-        return location(s)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser for every subcommand."""
-    p = Parser(
-        prog="vlmvac",
-        description="VLM-Vac: a robot vacuum's detector that learns on the job from a VLM teacher, "
-        "with language-based replay. Each operating day is a Prefect flow; data lives in Parquet "
-        "files under --storage, queryable with DuckDB.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=__doc__.split("\n", 1)[1],
-    )
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _demo(sub: Sub) -> None:
     d = sub.add_parser(
         "demo", help="run the paper's 9-day protocol on the embedded defaults and print the table"
     )
-    d.add_argument("--force", action="store_true", help="redo days that already finished")
+    add_force(d)
     add_workers(d)
-    d.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
+    add_no_plots(d)
     add_run_options(d, skip=(*PER_RUN, "days"), epochs=DEMO_EPOCHS)
     d.set_defaults(func=cmd_demo, protocol="demo")
 
+
+def _reproduce(sub: Sub) -> None:
     rp = sub.add_parser(
         "reproduce",
         help="the paper's experiment: replay, naive, cumulative x seeds, equal epochs, Table I "
         "beside the paper's numbers",
     )
-    add_runs(rp, "0,1,2")
-    rp.add_argument(
-        "--methods",
-        type=method_list,
-        default=list(PAPER_METHODS),
-        help=f"comma-separated; {field_help('method')} (default: {','.join(PAPER_METHODS)})",
-    )
+    add_runs(rp, "0,1,2", PAPER_METHODS)
     rp.add_argument(
         "--buffer-sizes",
         type=Numbers(Number.of_field("buffer_size")),
@@ -137,15 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated buffer sizes, a sweep: the buffered methods run at each (runs "
         "named ...-bSIZE past --buffer-size); Table I is --buffer-size's (default: it alone)",
     )
-    rp.add_argument(
-        "--format",
-        choices=("table", "json"),
-        default="table",
-        help="table, or json: the last line is one JSON object (default: table)",
-    )
+    add_format(rp, ("table", "json"), "table, or json: the last line is one JSON object")
     add_run_options(rp, skip=PER_RUN)
     rp.set_defaults(func=cmd_reproduce, protocol="reproduce")
 
+
+def _pretrain(sub: Sub) -> None:
     pt = sub.add_parser(
         "pretrain",
         help="build (or show) the student's pretrained base (built-in or yolov8n): other floors "
@@ -154,28 +118,21 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_options(pt, skip=(*PER_RUN, "days"))
     pt.set_defaults(func=cmd_pretrain)
 
+
+def _backfill(sub: Sub) -> None:
     b = sub.add_parser("backfill", help="run virtual days 1..N in order for each method and seed")
-    b.add_argument(
-        "--methods",
-        type=method_list,
-        default=list(PAPER_METHODS),
-        help=f"comma-separated; {field_help('method')} (default: {','.join(PAPER_METHODS)})",
-    )
-    add_runs(b, "0")
+    add_runs(b, "0", PAPER_METHODS)
     add_run_options(b, skip=PER_RUN)
     b.set_defaults(func=cmd_backfill)
 
+
+def _fleet(sub: Sub) -> None:
     f = sub.add_parser(
         "fleet",
         help="N robots, each in its own home, running days 1..D per method, fanned out on Dask",
     )
     f.add_argument("--robots", type=ROBOTS, required=True, help="robots robot-0..robot-{N-1}")
-    f.add_argument(
-        "--methods",
-        type=method_list,
-        default=["replay"],
-        help=f"comma-separated; {field_help('method')} (default: replay)",
-    )
+    add_methods(f, ("replay",))
     where = f.add_mutually_exclusive_group()
     where.add_argument(
         "--workers",
@@ -189,17 +146,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of a local cluster "
         "(its workers must reach PREFECT_API_URL and the storage)",
     )
-    f.add_argument("--force", action="store_true", help="redo days that already finished")
+    add_force(f)
     f.add_argument(
         "--day-flows",
         action="store_true",
         help="run each day as an operating-day flow with a task per step, as backfill does "
         "(default: one task a day through the library, with the same artifacts and logs)",
     )
-    f.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
+    add_no_plots(f)
     add_run_options(f, skip=(*PER_RUN, "robot_id"))
     f.set_defaults(func=cmd_fleet)
 
+
+def _day(sub: Sub) -> None:
     o = sub.add_parser("day", help="run one operating day of one run as a Prefect flow")
     o.add_argument(
         "--day", type=DAY, required=True, help="the virtual day (the previous day must be done)"
@@ -207,9 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_options(o, skip=("days",))
     o.set_defaults(func=cmd_day)
 
+
+def _cluster_eval(sub: Sub) -> None:
     c = sub.add_parser(
         "cluster-eval",
-        help="the paper's clustering study: do answer embeddings cluster experiences better than image features?",
+        help="the paper's clustering study: do answer embeddings cluster experiences better "
+        "than image features?",
     )
     c.add_argument(
         "--frames",
@@ -238,16 +200,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="a torchvision ResNet50 weights file (needs torchvision)",
     )
-    c.add_argument(
-        "--format",
-        choices=("table", "json"),
-        default="table",
-        help="output format (default: table)",
-    )
+    add_format(c, ("table", "json"))
     add_storage(c)
     add_teacher_profile(c)
     c.set_defaults(func=cmd_cluster_eval, parser=c)
 
+
+def _predict(sub: Sub) -> None:
     pr = sub.add_parser(
         "predict", help="run a day's student on an image or a folder; print boxes, draw PNGs"
     )
@@ -271,19 +230,21 @@ def build_parser() -> argparse.ArgumentParser:
     add_storage(pr)
     pr.set_defaults(func=cmd_predict)
 
+
+def _export(sub: Sub) -> None:
     ex = sub.add_parser("export", help="write a day's replay buffer as a dataset (YOLO format)")
     ex.add_argument("out", type=not_a_file, help="output folder")
-    ex.add_argument(
-        "--format", choices=("yolo",), default="yolo", help="dataset format (default: yolo)"
-    )
+    add_format(ex, ("yolo",), "dataset format")
     ex.add_argument("--run", required=True, help="run id, e.g. replay-s0")
     ex.add_argument("--day", type=DAY, required=True, help="the day whose buffer to export")
     add_storage(ex)
     ex.set_defaults(func=cmd_export)
 
+
+def _report(sub: Sub) -> None:
     r = sub.add_parser("report", help="Table I, the per-day table and PNG plots from daily_metrics")
     add_storage(r)
-    r.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    add_no_plots(r, help="do not write PNG plots")
     r.add_argument(
         "--html",
         type=Path,
@@ -292,12 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.set_defaults(func=cmd_report)
 
+
+def _migrate(sub: Sub) -> None:
     m = sub.add_parser(
         "migrate", help="convert a storage of an older layout to the current one (once)"
     )
     add_storage(m)
     m.set_defaults(func=cmd_migrate)
 
+
+def _sql(sub: Sub) -> None:
     q = sub.add_parser(
         "sql", help="read-only SQL over the pool: frames, experiences, buffer, daily_metrics, runs"
     )
@@ -305,12 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
         "query", help="one SELECT/WITH/DESCRIBE statement; anything that writes is refused"
     )
     add_storage(q, check=pool_url)
-    q.add_argument(
-        "--format",
-        choices=("table", "csv", "json"),
-        default="table",
-        help="output format (default: table)",
-    )
+    add_format(q, ("table", "csv", "json"))
     q.add_argument(
         "--limit",
         type=Number(int, 0, 1_000_000_000),
@@ -331,11 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_sql)
 
+
+def _serve(sub: Sub) -> None:
     s = sub.add_parser(
         "serve", help="serve the nightly deployment: each cron firing runs the next day of a run"
-    )
-    s.add_argument(
-        "--cron", default="0 2 * * *", help="cron schedule (default: '0 2 * * *', 02:00 nightly)"
     )
     s.add_argument(
         "--name",
@@ -360,9 +319,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="after each night write STORAGE/report/report.html and link it in a markdown "
         "artifact (RUN-html-report)",
     )
-    _nightly_options(s)
+    add_nightly(s)
     s.set_defaults(func=cmd_serve)
 
+
+def _deploy(sub: Sub) -> None:
     from .deploy import __doc__ as deploy_doc
 
     dp = sub.add_parser(
@@ -382,9 +343,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="the work pool (created as a process pool when missing)",
     )
     dp.add_argument(
-        "--cron", default="0 2 * * *", help="cron schedule, UTC (default: '0 2 * * *', 02:00)"
-    )
-    dp.add_argument(
         "--robots",
         type=ROBOTS,
         default=None,
@@ -392,8 +350,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="deploy robots robot-0 ... robot-(N-1), one deployment each (default: the one "
         "robot of --robot-id)",
     )
-    _nightly_options(dp)
+    add_nightly(dp)
     dp.set_defaults(func=cmd_deploy)
+
+
+# Each subcommand's options, in the order `vlmvac --help` lists them.
+COMMANDS = (
+    _demo,
+    _reproduce,
+    _pretrain,
+    _backfill,
+    _fleet,
+    _day,
+    _cluster_eval,
+    _predict,
+    _export,
+    _report,
+    _migrate,
+    _sql,
+    _serve,
+    _deploy,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser for every subcommand."""
+    p = Parser(
+        prog="vlmvac",
+        description="VLM-Vac: a robot vacuum's detector that learns on the job from a VLM teacher, "
+        "with language-based replay. Each operating day is a Prefect flow; data lives in Parquet "
+        "files under --storage, queryable with DuckDB.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n", 1)[1],
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
     for command in sub.choices.values():
         add_verbosity(command)
         document_bounds(command)

@@ -7,53 +7,40 @@ line naming the valid values (exit status 2), before anything runs.
 from __future__ import annotations
 
 import argparse
-import math
 import os
-import re
 import typing
-from dataclasses import MISSING, fields
+from dataclasses import MISSING
 from pathlib import Path
 
 from vlmvac.config import ConfigError, RunConfig
 from vlmvac.deadline import ascii_key
-from vlmvac.printable import escape_controls
-from vlmvac.storage import StoragePath, filesystem, is_remote, location
 
-
-def _backends():
-    """The registries' module, imported on first use: it imports every backend (torch among
-    them), which `--help`, `sql` and `report` never need."""
-    from vlmvac.pipeline import backends
-
-    return backends
-
+from .argtypes import (
+    DAY,
+    FIELDS,
+    HINTS,
+    SEED,
+    WORKERS,
+    Number,
+    Numbers,
+    backends,
+    check_dask_address,
+    csv_list,
+    field_type,
+    method_list,
+    port_taken,
+    storage_root,
+)
 
 # Fields that name one run: commands that run several (--methods x --seeds) set them per run.
 PER_RUN = ("method", "seed", "run_id")
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse that reports a bad command line in one line, with exit status 2."""
-
-    def error(self, message: str) -> typing.NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _field_type(hint: typing.Any) -> type:
-    """`int` for `int | None`: what an option's text converts to."""
-    args = [a for a in typing.get_args(hint) if a is not type(None)]
-    return args[0] if args else hint
-
-
-_FIELDS = {f.name: f for f in fields(RunConfig)}
-_HINTS = typing.get_type_hints(RunConfig)  # once: evaluating them per option costs 0.1 s a parser
 
 
 def _add_field(
     p: argparse.ArgumentParser, name: str, default: typing.Any = MISSING, check=None
 ) -> None:
     """The option of RunConfig field `name`, with the field's help, type and default."""
-    f = _FIELDS[name]
+    f = FIELDS[name]
     if default is MISSING and name == "storage":
         # a string, so argparse checks it as it checks a given --storage (the driver, the bucket)
         default = os.environ.get("VLMVAC_STORAGE") or "storage"
@@ -62,7 +49,7 @@ def _add_field(
     help_ = f.metadata["help"].replace("%", "%%")
     if "(default:" not in help_:
         help_ += f" (default: {default})"
-    kind = _field_type(_HINTS[name])
+    kind = field_type(HINTS[name])
     if kind in (int, float):
         kind = Number.of_field(name)
     elif name == "storage":
@@ -72,7 +59,7 @@ def _add_field(
 
 def add_run_options(p: argparse.ArgumentParser, skip: tuple = (), **defaults) -> None:
     """One option per RunConfig field but those in `skip`; main() builds the config from them."""
-    names = [name for name in _FIELDS if name not in skip]
+    names = [name for name in FIELDS if name not in skip]
     for name in names:
         _add_field(p, name, defaults.get(name, MISSING))
     p.set_defaults(run_fields=names, parser=p)
@@ -86,11 +73,11 @@ def add_storage(p: argparse.ArgumentParser, check=None) -> None:
 def add_teacher_profile(p: argparse.ArgumentParser) -> None:
     """--teacher-profile and --teacher-error-scale alone, for cluster-eval's simulated teacher."""
     for name in ("teacher_profile", "teacher_error_scale"):
-        f = _FIELDS[name]
+        f = FIELDS[name]
         p.add_argument(
             f"--{name.replace('_', '-')}",
             dest=name,
-            type=Number.of_field(name) if _HINTS[name] is float else str,
+            type=Number.of_field(name) if HINTS[name] is float else str,
             choices=f.metadata.get("choices"),
             default=f.default,
             help=f.metadata["help"].replace("%", "%%") + f" (default: {f.default})",
@@ -99,7 +86,7 @@ def add_teacher_profile(p: argparse.ArgumentParser) -> None:
 
 def field_help(name: str) -> str:
     """The help of RunConfig field `name`."""
-    return _FIELDS[name].metadata["help"]
+    return FIELDS[name].metadata["help"]
 
 
 def config_from(args: argparse.Namespace) -> RunConfig:
@@ -112,7 +99,7 @@ def config_from(args: argparse.Namespace) -> RunConfig:
         d["storage"] = args.storage / (
             args.protocol if world == "paper" else f"{args.protocol}-{world}"
         )
-    return _backends().check(RunConfig.from_dict(d))
+    return backends().check(RunConfig.from_dict(d))
 
 
 def checked_config(args: argparse.Namespace) -> None:
@@ -140,12 +127,12 @@ def checked_config(args: argparse.Namespace) -> None:
     if cfg.storage.exists() and not cfg.storage.is_dir():
         args.parser.error(f"argument --storage: {cfg.storage} is a file, not a folder")
     keyed = cfg.teacher_base_url or cfg.teacher_api_key_secret or os.environ.get("OPENAI_API_KEY")
-    for name in [] if keyed else _backends().key_users(cfg):
+    for name in [] if keyed else backends().key_users(cfg):
         args.parser.error(
             f"argument --{name}: {getattr(cfg, name)} needs a key: set OPENAI_API_KEY, or "
             "--teacher-api-key-secret, or --teacher-base-url for a local server"
         )
-    users = _backends().key_users(cfg)
+    users = backends().key_users(cfg)
     if "grounder" in users and "teacher" not in users and not cfg.teacher_base_url:
         # never OpenAI's endpoint (and bill) by default for a teacher that asks no endpoint
         args.parser.error(
@@ -154,15 +141,15 @@ def checked_config(args: argparse.Namespace) -> None:
             "http://localhost:11434/v1, or https://api.openai.com/v1 for OpenAI's)"
         )
     key = os.environ.get("OPENAI_API_KEY")
-    embedder_keyed = _backends().EMBEDDERS.trait(cfg.embedder, "needs_key", False)
-    if key and (_backends().key_users(cfg) or embedder_keyed):
+    embedder_keyed = backends().EMBEDDERS.trait(cfg.embedder, "needs_key", False)
+    if key and (backends().key_users(cfg) or embedder_keyed):
         try:
             ascii_key(key, "OPENAI_API_KEY")
         except ValueError as e:
             args.parser.error(str(e))
     # a deployment's or a remote cluster's runs use their own machines' GPUs and weights
     if args.command != "deploy" and not getattr(args, "dask_address", None):
-        for name, why in _backends().local_problems(cfg):
+        for name, why in backends().local_problems(cfg):
             args.parser.error(f"argument --{name.replace('_', '-')}: {why}")
     if getattr(args, "port", None) and not args.no_server and not os.environ.get("PREFECT_API_URL"):
         why = port_taken(args.port)
@@ -198,7 +185,7 @@ def _check_truth(args: argparse.Namespace, cfg: RunConfig) -> None:
         "teacher": "use --teacher openai (an OpenAI-compatible endpoint)",
         "grounder": "use --grounder vlm (with --teacher openai), owlvit or owlv2",
     }
-    for name in _backends().truth_only(cfg):
+    for name in backends().truth_only(cfg):
         args.parser.error(
             f"argument --{name}: the {getattr(cfg, name)} {name} answers from the synthetic "
             f"world's ground truth, which {cfg.source} frames do not have; {fix[name]}"
@@ -230,7 +217,7 @@ def _runs(args: argparse.Namespace, cfg: RunConfig) -> list[RunConfig]:
         args.parser.error("argument --seeds: give at least one seed")
     d = cfg.to_dict()
     return [
-        _backends().check(RunConfig.from_dict({**d, "method": m, "seed": s, "run_id": ""}))
+        backends().check(RunConfig.from_dict({**d, "method": m, "seed": s, "run_id": ""}))
         for s in seeds or [cfg.seed]
         for m in methods or [cfg.method]
     ]
@@ -282,225 +269,69 @@ def add_workers(p: argparse.ArgumentParser) -> None:
     )
 
 
-def csv_list(s: str, kind: type = str) -> list:
-    """The comma-separated values of `s`, each converted by `kind`."""
-    return [kind(x.strip()) for x in s.split(",") if x.strip()]
-
-
-def _shown(x: float) -> str:
-    return str(x) if isinstance(x, int) else f"{x:g}"
-
-
-class Number:
-    """A numeric option's type: an int, or a finite float, from `low` (excluded when `above`)
-    to `high`; `span` says which in the option's help (see `document_bounds`)."""
-
-    def __init__(self, kind: type, low: float, high: float, above: bool = False) -> None:
-        self.kind, self.low, self.high, self.above = kind, low, high, above
-
-    @classmethod
-    def of_field(cls, name: str) -> Number:
-        """The bounds of RunConfig field `name` (its `ge` or `gt`, and its `le`)."""
-        checks = _FIELDS[name].metadata
-        low = checks.get("gt", checks.get("ge"))
-        return cls(_field_type(_HINTS[name]), low, checks["le"], above="gt" in checks)
-
-    @property
-    def span(self) -> str:
-        """The valid values in words, e.g. `1 to 10000` or `above 0, up to 3600`."""
-        if self.above:
-            return f"above {_shown(self.low)}, up to {_shown(self.high)}"
-        return f"{_shown(self.low)} to {_shown(self.high)}"
-
-    def __call__(self, s: str) -> float:
-        try:
-            x = self.kind(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid {self.kind.__name__} value: {s!r}") from None
-        if isinstance(x, float) and not math.isfinite(x):
-            raise argparse.ArgumentTypeError(f"must be a finite number, got {s!r}")
-        if not (x > self.low if self.above else x >= self.low) or x > self.high:
-            low = f"{'>' if self.above else '>='} {_shown(self.low)}"
-            raise argparse.ArgumentTypeError(
-                f"must be {low} and <= {_shown(self.high)}, got {_shown(x)}"
-            )
-        return x
-
-
-class Numbers:
-    """Comma-separated numbers, each a `Number`."""
-
-    def __init__(self, number: Number) -> None:
-        self.number = number
-
-    def __call__(self, s: str) -> list:
-        return csv_list(s, self.number)
-
-
-def document_bounds(p: argparse.ArgumentParser) -> None:
-    """Say each numeric option's bounds at the end of its help."""
-    for action in p._actions:
-        number = getattr(action.type, "number", action.type)
-        if isinstance(number, Number) and action.help and number.span not in action.help:
-            each = "each " if number is not action.type else ""
-            action.help += f" ({each}{number.span})"
-
-
-SEED = Number.of_field("seed")
-DAY = Number.of_field("days")  # a day of a run, as --days bounds them
-SHARE = Number(float, 0.0, 1.0)
-WORKERS = Number(int, 1, 256)
-ROBOTS = Number(int, 1, 1000)  # a fleet's robots, a work pool's deployments
-PORT = Number(int, 1, 65535)
-
-
-_MEMORY = re.compile(r"\s*\d+(\.\d+)?\s*([kmgt]i?b|b|bytes|%)\s*", re.IGNORECASE)
-
-
-def memory_size(s: str) -> str:
-    """A DuckDB memory size such as 2GB, 512MiB or 80% (of the machine's)."""
-    if not _MEMORY.fullmatch(s):
-        raise argparse.ArgumentTypeError(f"not a memory size: {s!r}; e.g. 2GB, 512MB, 1GiB")
-    return s.strip()
-
-
-def not_a_file(s: str) -> Path:
-    """A folder to write into: missing or a folder, never an existing file."""
-    if not s.strip():
-        raise argparse.ArgumentTypeError("empty: give a folder")
-    path = Path(s)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{path} is a file, not a folder")
-    return path
-
-
-def feature_list(s: str) -> list[str]:
-    """cluster-eval's --features: comma-separated names it knows."""
-    from vlmvac.analysis.cluster_eval import LANGUAGE_FEATURES
-
-    known = (*LANGUAGE_FEATURES, "student", "colour", "resnet50")
-    names = csv_list(s)
-    bad = [n for n in names if n not in known]
-    if bad or not names:
-        raise argparse.ArgumentTypeError(
-            f"unknown feature(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(known)}"
-        )
-    return names
-
-
-def weights_file(s: str) -> Path:
-    """A weights file that is there (nothing is downloaded)."""
-    path = Path(s).expanduser()
-    if not path.is_file():
-        raise argparse.ArgumentTypeError(
-            f"no file {s} (a weights file here; nothing is downloaded)"
-        )
-    return path
-
-
-def storage_root(s: str) -> StoragePath:
-    """A storage root: a folder, file://PATH or PROTOCOL://... whose fsspec driver is installed."""
-    if not s.strip():
-        raise argparse.ArgumentTypeError(
-            "empty: give a folder or s3://BUCKET/PREFIX (an unset shell variable?)"
-        )
-    root = location(s)
-    if is_remote(root):
-        try:
-            filesystem(root.protocol)
-        except (ImportError, ValueError) as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-        try:
-            root.exists()
-        except Exception as e:  # credentials, endpoint, permissions: botocore's many kinds
-            why = str(e).splitlines()[0] if str(e) else ""
-            raise argparse.ArgumentTypeError(
-                f"cannot reach {root}: {type(e).__name__}: {why} (check AWS_ENDPOINT_URL and "
-                "the AWS credentials)"
-            ) from None
-    return root
-
-
-def method_list(s: str) -> list[str]:
-    """Comma-separated method names, each one registered."""
-    names = csv_list(s)
-    bad = [m for m in names if m not in _backends().STRATEGIES]
-    if bad:
-        raise argparse.ArgumentTypeError(
-            f"unknown method(s) {', '.join(bad)}; choose from {', '.join(_backends().STRATEGIES.names())}"
-        )
-    return names
-
-
 # --no-plots of the commands that run days: a day's artifact plots cost about 1 s a day here.
 NO_PLOTS_HELP = "draw no plots: no PNG files at the end, none in each day's Prefect artifact"
 
 
-def add_runs(p: argparse.ArgumentParser, seeds: str) -> None:
+def add_force(p: argparse.ArgumentParser) -> None:
+    """--force: the commands that skip finished days."""
+    p.add_argument("--force", action="store_true", help="redo days that already finished")
+
+
+def add_no_plots(p: argparse.ArgumentParser, help: str = NO_PLOTS_HELP) -> None:
+    """--no-plots: the commands that draw."""
+    p.add_argument("--no-plots", action="store_true", help=help)
+
+
+def add_methods(p: argparse.ArgumentParser, default: tuple[str, ...]) -> None:
+    """--methods: the replay strategies a command runs, each a run of its own."""
+    p.add_argument(
+        "--methods",
+        type=method_list,
+        default=list(default),
+        help=f"comma-separated; {field_help('method')} (default: {','.join(default)})",
+    )
+
+
+def add_format(
+    p: argparse.ArgumentParser, choices: tuple[str, ...], help: str = "output format"
+) -> None:
+    """--format: how a command prints (or writes) what it made; the first choice by default."""
+    p.add_argument(
+        "--format", choices=choices, default=choices[0], help=f"{help} (default: {choices[0]})"
+    )
+
+
+def add_cron(p: argparse.ArgumentParser) -> None:
+    """--cron: when a nightly deployment fires (checked in `checked_config`)."""
+    p.add_argument(
+        "--cron", default="0 2 * * *", help="cron schedule, UTC (default: '0 2 * * *', 02:00)"
+    )
+
+
+def add_nightly(p: argparse.ArgumentParser) -> None:
+    """What `serve` and `deploy` share: --cron, --last-day and every run option but --days."""
+    add_cron(p)
+    p.add_argument(
+        "--last-day",
+        type=DAY,
+        default=None,
+        metavar="N",
+        help="stop after day N: once it is done a firing runs nothing (default: no last day, "
+        "a night every firing)",
+    )
+    add_run_options(p, skip=("days",))
+
+
+def add_runs(p: argparse.ArgumentParser, seeds: str, methods: tuple[str, ...]) -> None:
     """Options of the commands that run several runs side by side."""
+    add_methods(p, methods)
     p.add_argument(
         "--seeds",
         type=Numbers(SEED),
         default=csv_list(seeds, int),
         help=f"comma-separated seeds (default: {seeds})",
     )
-    p.add_argument("--force", action="store_true", help="redo days that already finished")
+    add_force(p)
     add_workers(p)
-    p.add_argument("--no-plots", action="store_true", help=NO_PLOTS_HELP)
-
-
-# What Prefect refuses in a deployment's or a work pool's name.
-_BANNED = "/%&<>"
-
-
-def prefect_name(s: str) -> str:
-    """A deployment or work pool name: printable, not empty, none of Prefect's / % & < >."""
-    if not s.strip():
-        raise argparse.ArgumentTypeError("empty: give a name")
-    if escape_controls(s) != s:
-        raise argparse.ArgumentTypeError(
-            f"'{escape_controls(s)}' holds a control character: use printable characters"
-        )
-    banned = sorted(set(s) & set(_BANNED))
-    if banned:
-        raise argparse.ArgumentTypeError(
-            f"{s!r} holds {' '.join(banned)}: a Prefect name cannot hold any of {' '.join(_BANNED)}"
-        )
-    return s
-
-
-def port_taken(port: int) -> str | None:
-    """Why a Prefect server cannot listen on 127.0.0.1:`port` (another one does?), or None."""
-    import socket
-
-    with socket.socket() as sock:
-        # as uvicorn binds: only a socket listening there, not one closing, blocks it
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError as e:
-            return (
-                f"127.0.0.1:{port} is taken ({e.strerror or e}; another Prefect server?): give "
-                f"another --port, or set PREFECT_API_URL=http://127.0.0.1:{port}/api to use "
-                "the server there"
-            )
-    return None
-
-
-def check_dask_address(address: str, timeout_s: float = 3.0) -> str | None:
-    """Why `address` is not a reachable Dask scheduler (tcp://HOST:PORT), or None when it is."""
-    import socket
-    from urllib.parse import urlsplit
-
-    try:
-        u = urlsplit(address)
-        host, port = u.hostname, u.port
-    except ValueError as e:
-        return f"{address!r} is not an address ({e}); e.g. tcp://10.0.0.5:8786"
-    if u.scheme not in ("tcp", "tls") or not host or not port:
-        return f"{address!r} is not a Dask scheduler address; e.g. tcp://10.0.0.5:8786"
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return None
-    except OSError as e:
-        return f"no Dask scheduler answers at {address} ({e.strerror or e})"
+    add_no_plots(p)

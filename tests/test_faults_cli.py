@@ -77,7 +77,7 @@ _NOT_NUMBERS |= {"pool_url", "storage_root", "prefect_name", "feature_list", "we
 
 def _numeric_options() -> list[tuple[str, str, object, object]]:
     """(command, option, its Number, its action) for every numeric option of every subcommand."""
-    from flows.options import Numbers
+    from flows.argtypes import Numbers
 
     sub = next(a for a in _PARSER._actions if a.dest == "command")
     out = []
@@ -95,7 +95,7 @@ NUMERIC = _numeric_options()
 
 
 def test_every_numeric_option_is_a_bounded_number_said_in_its_help() -> None:
-    from flows.options import Number
+    from flows.argtypes import Number
 
     options = {(c, o) for c, o, _, _ in NUMERIC}
     assert ("sql", "--timeout") in options and ("deploy", "--robots") in options
@@ -172,7 +172,7 @@ def test_a_deployment_or_pool_name_prefect_refuses_is_refused_first(
 
 
 def test_a_prefect_name_takes_printable_names() -> None:
-    from flows.options import prefect_name
+    from flows.argtypes import prefect_name
 
     assert prefect_name("vlmvac-nightly") == "vlmvac-nightly"
     assert prefect_name("robot café 2") == "robot café 2"
@@ -266,7 +266,7 @@ def test_serve_on_a_port_another_server_holds_is_refused_first(
         port = other.getsockname()[1]
         argv = ["serve", "--port", str(port), "--storage", str(tmp_path)]
         _refused_before_prefect(argv, capsys, monkeypatch, "argument --port", str(port))
-    from flows.options import port_taken
+    from flows.argtypes import port_taken
 
     assert port_taken(port) is None  # free again once the other server is gone
 
