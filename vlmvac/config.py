@@ -10,15 +10,14 @@ registries, and the grounder left to the teacher is filled in, by
 
 from __future__ import annotations
 
-import math
-import operator
 import os
 import re
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
 
+from vlmvac.endpoints import url_problem
 from vlmvac.errors import UsageError
+from vlmvac.fieldcheck import INT64_MAX, ConfigError, check_field
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, location
 
@@ -28,14 +27,13 @@ BASES = ("pretrained", "scratch")
 # vlmvac.student.yolo_recipe.RECIPES' names (a test holds them equal; config loads no torch)
 YOLO_RECIPES = ("ultralytics", "nightly", "nightly-frozen")
 DEVICES = ("cpu", "cuda")
-# How the VLM grounder reads a box's numbers (vlmvac.teacher.vlm_ground.BOX_FORMATS says each).
+# How the VLM grounder reads a box's numbers (vlmvac.teacher.boxes.BOX_FORMATS says each).
 GROUNDER_BOX_FORMATS = ("auto", "pixels", "0-1000", "0-1", "resized")
 GROUNDER_BOX_FORMATS += ("qwen2-vl", "qwen2.5-vl", "gemini", "florence-2", "gpt-4o")
+DEFAULT_WORLD = "paper"  # its runs carry no world in their names
 DEFAULT_ROBOT = "robot-0"  # a single robot's runs, and the first robot of a fleet
 RUN_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # safe as one directory name
 SECRET_NAME_RE = re.compile(r"[a-z0-9-]*")  # what Prefect takes as a block's name ("": none)
-# The pool stores integers as int64 (vlmvac.pool.schema).
-INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Ceilings of the numeric fields, past any real run, each said in its option's --help.
 MAX_DAYS = 10_000  # 27 years of nights
 MAX_FRAMES = 100_000  # frames of one day (or of a buffer): far past the paper's 270
@@ -44,14 +42,6 @@ HOUR, WEEK = 3600.0, 7 * 24 * 3600.0
 # The simulated teacher's error scale: the largest rate of every profile (0.3) times this stays
 # a probability; past it rates clip at 1 and every answer errs the same way.
 MAX_ERROR_SCALE = 3.0
-
-
-class ConfigError(UsageError):
-    """A field of a RunConfig with a value it cannot take; the message names the valid ones."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(message)
-        self.field = field
 
 
 def check_run_id(run_id: str) -> str:
@@ -96,7 +86,7 @@ class RunConfig:
         "(a ROS 2/ROS 1 bag camera topic; a folder of bags is one day per bag)",
     )
     world: str = _opt(
-        "paper",
+        DEFAULT_WORLD,
         "synthetic world: paper (the paper's 3 rooms, 9-day cycle) or large (12 floors, 33 "
         "categories, rooms recurring irregularly over 30 days with long gaps; runs are named "
         "large-METHOD-sSEED)",
@@ -383,12 +373,12 @@ class RunConfig:
         self.storage = location(self.storage)
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
-            if self.world != "paper":  # never the same run as the paper world's
+            if self.world != DEFAULT_WORLD:  # never the same run as the default world's
                 self.run_id = f"{self.world}-{self.run_id}"
             if self.robot_id != DEFAULT_ROBOT:  # run ids stay unique across a fleet
                 self.run_id = f"{self.robot_id}-{self.run_id}"
         for f in fields(self):
-            _check(f.name, getattr(self, f.name), f.metadata)
+            check_field(f.name, getattr(self, f.name), f.metadata)
         if self.teacher_base_url is not None:
             why = url_problem(self.teacher_base_url)
             if why:
@@ -428,62 +418,3 @@ class RunConfig:
         """The inverse of `to_dict`, ignoring unknown keys."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
-
-
-_USERINFO = re.compile(r"^([^:/?#]*:)?//[^/?#]*@")
-
-
-def url_problem(url: str) -> str:
-    """Why `url` is not an http(s) endpoint URL ("" when it is one); a user or password, a query
-    or a fragment in it (never shown) is refused."""
-    shown = _USERINFO.sub(r"\1//***@", url)
-    if shown != url:
-        # it would be stored in the run's config and logged; the key has a place of its own
-        return (
-            f"{shown!r} carries a user or password before its host: give the API key in "
-            "OPENAI_API_KEY (or --teacher-api-key-secret), never in the URL"
-        )
-    try:
-        u = urlsplit(url)
-        host = u.hostname
-        u.port  # noqa: B018  (a bad port raises here)
-    except ValueError as e:
-        return f"{url!r} is not a URL ({e}); e.g. http://localhost:11434/v1"
-    if u.scheme not in ("http", "https") or not host:
-        return f"{url!r} is not an http(s) URL; e.g. http://localhost:11434/v1"
-    if "?" in url or "#" in url:
-        # the client appends /chat/completions after it, into the query; and a query is where
-        # some gateways take a key, which the run's config would store
-        shown = urlunsplit(u._replace(query="", fragment=""))
-        return (
-            f"{shown!r} is followed by a query or fragment (not shown): the client would append "
-            "/chat/completions after it; give the endpoint's path alone, and the API key in "
-            "OPENAI_API_KEY (or --teacher-api-key-secret)"
-        )
-    return ""
-
-
-_BOUNDS = {"ge": (">=", operator.ge), "gt": (">", operator.gt), "le": ("<=", operator.le)}
-
-
-def _check(name: str, value: Any, checks: Any) -> None:
-    """ConfigError naming the valid values when `value` breaks one of the field's checks."""
-    if value is None:
-        return
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ConfigError(name, f"{name} must be a finite number, got {value!r}")
-    if (
-        isinstance(value, int)
-        and not isinstance(value, bool)
-        and not INT64_MIN <= value <= INT64_MAX
-    ):
-        raise ConfigError(
-            name, f"{name} must fit a 64-bit integer (the pool stores it so), got {value}"
-        )
-    choices = checks.get("choices")
-    if choices is not None and value not in choices:
-        raise ConfigError(name, f"unknown {name} {value!r}; choose from {', '.join(choices)}")
-    bounds = {k: checks[k] for k in _BOUNDS if k in checks}
-    if not all(_BOUNDS[k][1](value, b) for k, b in bounds.items()):
-        want = " and ".join(f"{_BOUNDS[k][0]} {b}" for k, b in bounds.items())
-        raise ConfigError(name, f"{name} must be {want}, got {value!r}")
