@@ -22,6 +22,7 @@ from vlmvac.teacher.base import (
     TeacherUnreachable,
     TeacherWaitTooLong,
 )
+from vlmvac.teacher.boxes import BOX_FORMATS, parse_boxes
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache, cache_key
 from vlmvac.teacher.label import to_label
 from vlmvac.teacher.openai_vlm import OpenAIVLM
@@ -32,7 +33,7 @@ from vlmvac.teacher.query import TeacherResult, query_frames, summarize
 from vlmvac.teacher.simulated import SimulatedVLM, canonical_item
 from vlmvac.teacher.simulated_ground import SimulatedGrounder
 from vlmvac.teacher.throttle import Throttle, ThrottledTeacher, throttled
-from vlmvac.teacher.vlm_ground import BOX_FORMATS, VLMGrounder, parse_boxes
+from vlmvac.teacher.vlm_ground import VLMGrounder
 
 __all__ = [
     "BOX_FORMATS",
