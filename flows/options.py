@@ -12,7 +12,7 @@ import typing
 from dataclasses import MISSING
 from pathlib import Path
 
-from vlmvac.config import ConfigError, RunConfig
+from vlmvac.config import DEFAULT_WORLD, ConfigError, RunConfig
 from vlmvac.deadline import ascii_key
 
 from .argtypes import (
@@ -95,9 +95,9 @@ def config_from(args: argparse.Namespace) -> RunConfig:
     if getattr(args, "protocol", None):
         # demo/reproduce runs go to STORAGE/NAME; the pretrained base is shared at STORAGE/base
         d["base_dir"] = d["base_dir"] or str(args.storage / "base")
-        world = d.get("world", "paper")
+        world = d.get("world", DEFAULT_WORLD)
         d["storage"] = args.storage / (
-            args.protocol if world == "paper" else f"{args.protocol}-{world}"
+            args.protocol if world == DEFAULT_WORLD else f"{args.protocol}-{world}"
         )
     return backends().check(RunConfig.from_dict(d))
 

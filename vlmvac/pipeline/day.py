@@ -27,6 +27,7 @@ from vlmvac.metrics.detection import evaluate_paper
 from vlmvac.metrics.energy import EnergyMeter
 from vlmvac.metrics.teacher import empty_columns, teacher_scorecard
 from vlmvac.pipeline.backends import Backends, audit_share, build_backends, check, has_truth
+from vlmvac.pipeline.features import clustered, uncertainty
 from vlmvac.pipeline.records import Buffer, Counts, Gated, Ingested, Scores, Trained
 from vlmvac.pipeline.runs import check_unchanged, record_run
 from vlmvac.pool import refresh_catalog, rows
@@ -35,7 +36,7 @@ from vlmvac.replay.trust import TrustAll
 from vlmvac.sources import NoFramesDecoded
 from vlmvac.sources.world import home_for, make_frames
 from vlmvac.student import checkpoint_path, load_student, make_student, save_student
-from vlmvac.student.cores import auto_threads
+from vlmvac.student.cores import set_threads
 from vlmvac.teacher.base import Status, TeacherResult, unavailable
 from vlmvac.teacher.query import query_frames
 from vlmvac.types import Detections, Frame
@@ -47,16 +48,6 @@ __all__ = ["Buffer", "Counts", "Day", "Gated", "Ingested", "Scores", "Trained"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 log = logging.getLogger(__name__)
-
-
-def set_threads(n: int) -> int:
-    """Pin torch's CPU threads in this thread: n, or 0 for this process's fair share of its
-    cores now (`student.cores`); oversubscribing a small CPU costs 5-10x."""
-    import torch  # deferred: ~1 s to load, and only the nights that train need it
-
-    n = auto_threads(n)
-    torch.set_num_threads(n)
-    return n
 
 
 def _timed(step: F) -> F:
@@ -323,9 +314,9 @@ class Day:
         cands = Candidates(
             [r["frame_id"] for r in found],
             np.asarray([r["day"] for r in found], np.int64),
-            self._features(strategy.features, found, student),
+            clustered(self.backends, strategy.features, found, student),
             [f"{r['item']} | {r['floor']}" for r in found],
-            self._uncertainty(found, student) if spread else None,
+            uncertainty(self.backends.pool.images, found, student) if spread else None,
         )
         sel = strategy.select(cands, self.day, cfg.seed)
         chosen = [found[i] for i in sel.index]
@@ -362,24 +353,6 @@ class Day:
             len(found),
         )
         return [r for r, k in zip(found, keep) if k]
-
-    def _uncertainty(self, found: list[dict], student: Student | None) -> np.ndarray:
-        """1 - the gating student's top confidence on each row's frame (1: no student yet)."""
-        if student is None or not found:
-            return np.ones(len(found), np.float32)
-        images = self.backends.pool.images
-        dets = student.predict([images.get(r["image_sha"]) for r in found])
-        return 1.0 - np.asarray([d.max_score for d in dets], np.float32)
-
-    def _features(self, kind: str | None, found: list[dict], student: Student | None) -> np.ndarray:
-        """What a clustering strategy clusters: answer embeddings or image features of each row."""
-        if kind == "language" and found:
-            return np.asarray([r["embedding"] for r in found], np.float32)
-        if kind == "image" and found:
-            images = self.backends.pool.images
-            extractor = self.backends.image_features(student)
-            return extractor.extract([images.get(r["image_sha"]) for r in found])
-        return np.zeros((len(found), 0), np.float32)
 
     @_timed
     def fine_tune(self, buf: Buffer, student: Student | None) -> Trained:

@@ -65,3 +65,13 @@ RUNNING = Running()
 def auto_threads(n: int = 0) -> int:
     """`n` when set, else this process's fair share of its cores for the runs in it now."""
     return n if n > 0 else fair_share(RUNNING.count)
+
+
+def set_threads(n: int) -> int:
+    """Pin torch's CPU threads in this thread: n, or 0 for this process's fair share of its
+    cores now (`student.cores`); oversubscribing a small CPU costs 5-10x."""
+    import torch  # deferred: ~1 s to load, and only the nights that train need it
+
+    n = auto_threads(n)
+    torch.set_num_threads(n)
+    return n

@@ -10,6 +10,7 @@ import random
 
 import numpy as np
 
+from vlmvac.config import DEFAULT_WORLD
 from vlmvac.sources.world import WORLDS
 from vlmvac.teacher import profile as prof
 from vlmvac.teacher.base import TeacherReply
@@ -185,7 +186,7 @@ class SimulatedVLM:
         return f"simulated-vlm+{p.name}x{self.error_scale:g}-{p.digest()}"
 
     def __repr__(self) -> str:
-        extra = "" if self.world == "paper" else f", world={self.world!r}"
+        extra = "" if self.world == DEFAULT_WORLD else f", world={self.world!r}"
         if not self.profile.is_oracle:
             extra += f", profile={self.profile.name!r}, error_scale={self.error_scale:g}"
         return f"SimulatedVLM(seed={self.seed}, error_rate={self.error_rate}{extra})"
