@@ -15,6 +15,8 @@ from vlmvac.pipeline.backends import (
     build_backends,
     check,
     has_truth,
+    resolve,
+    validate,
 )
 from vlmvac.registry import Registry, UnknownName, builds
 from vlmvac.sources.world import make_frames
@@ -97,7 +99,17 @@ def test_a_config_names_its_backends_unchecked_until_check():
     with pytest.raises(ConfigError, match="unknown method 'magic'"):
         check(cfg)
     good = RunConfig(teacher="openai")
-    assert check(good) is good and good.grounder == "vlm"  # the teacher's own, filled in
+    done = check(good)
+    assert done.grounder == "vlm" and good.grounder is None  # the teacher's own, in a new config
+    assert check(done) is done  # complete: nothing to fill in
+
+
+def test_validate_checks_a_complete_config_and_resolve_completes_it():
+    with pytest.raises(ConfigError, match="grounder"):
+        validate(RunConfig(teacher="openai"))  # not resolved: no grounder named
+    cfg = resolve(RunConfig(teacher="openai", student="yolov8n"))
+    validate(cfg)
+    assert (cfg.grounder, cfg.student) == ("vlm", "yolov8n")
     assert check(RunConfig(teacher="openai", grounder="owlv2")).grounder == "owlv2"
 
 

@@ -5,7 +5,7 @@ Each field carries its help and its checks in `metadata` (`help`, and `ge`/`gt`/
 may change); the CLI is generated from them. A leaf: backend names (method, teacher, grounder,
 embedder, student, image features, label check, world, source) are checked against the
 registries, and the grounder left to the teacher is filled in, by
-`vlmvac.pipeline.backends.check`, where configs are made.
+`vlmvac.pipeline.backends.check` (`resolve`, then `validate`), where configs are made.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any
 
 from vlmvac.config import ConfigError, RunConfig
@@ -213,11 +213,17 @@ def local_problems(cfg: RunConfig) -> list[tuple[str, str]]:
     return [p for p in (check(cfg) for check in checks if check) if p]
 
 
-def check(cfg: RunConfig) -> RunConfig:
-    """`cfg` with the teacher's grounder filled in when none is named; ConfigError unless every
-    backend it names is registered, its student can run it and its source spec parses."""
-    if cfg.grounder is None:  # stored resolved, so the run's record names what ran
-        cfg.grounder = default_grounder(cfg.teacher)
+def resolve(cfg: RunConfig) -> RunConfig:
+    """`cfg` completed: the teacher's grounder filled in when none is named, so the run's record
+    names what ran (a new config; `cfg` itself when complete)."""
+    if cfg.grounder is not None:
+        return cfg
+    return replace(cfg, grounder=default_grounder(cfg.teacher))
+
+
+def validate(cfg: RunConfig) -> None:
+    """ConfigError unless every backend a complete `cfg` names is registered, its student can
+    run it and its source spec parses."""
     for name, registry in REGISTRIES.items():
         try:
             registry[getattr(cfg, name)]
@@ -230,6 +236,13 @@ def check(cfg: RunConfig) -> RunConfig:
         parse_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size)
     except ValueError as e:
         raise ConfigError("source", str(e)) from None
+
+
+def check(cfg: RunConfig) -> RunConfig:
+    """`cfg` resolved and validated: what a config made from a user's input goes through, once
+    where it enters (the CLI, a flow's parameters, `Day.run` without given backends)."""
+    cfg = resolve(cfg)
+    validate(cfg)
     return cfg
 
 
@@ -255,8 +268,9 @@ def build_backends(
 
     `throttle`: a factory of context managers; each request the teacher sends (given or built)
     is made inside a fresh one, e.g. a slot of a limit shared by many runs (None: no throttle).
+    An unregistered name is the registry's UnknownName; `check` the config where it is made.
     """
-    check(cfg)
+    cfg = resolve(cfg)
     unknown = set(given) - {f.name for f in fields(Backends)}
     if unknown:
         raise TypeError(f"Backends has no {', '.join(sorted(unknown))}")

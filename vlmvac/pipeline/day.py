@@ -26,7 +26,14 @@ from vlmvac.metrics.detection import evaluate as prf1
 from vlmvac.metrics.detection import evaluate_paper
 from vlmvac.metrics.energy import EnergyMeter
 from vlmvac.metrics.teacher import empty_columns, teacher_scorecard
-from vlmvac.pipeline.backends import Backends, audit_share, build_backends, check, has_truth
+from vlmvac.pipeline.backends import (
+    Backends,
+    audit_share,
+    build_backends,
+    check,
+    has_truth,
+    resolve,
+)
 from vlmvac.pipeline.features import clustered, uncertainty
 from vlmvac.pipeline.records import Buffer, Counts, Gated, Ingested, Scores, Trained
 from vlmvac.pipeline.runs import check_unchanged, record_run
@@ -89,7 +96,7 @@ class Day:
         fails before them (a student that does not load, a refusing teacher) leaves them as
         they were."""
         set_threads(cfg.threads)
-        check(cfg)  # given backends too: the run's record names the grounder that ran
+        cfg = check(cfg) if backends is None else resolve(cfg)
         backends = backends or build_backends(cfg)
         if not restart:
             check_unchanged(cfg, backends.pool, day)
