@@ -4,6 +4,7 @@ profile adds none); deterministic per (seed, frame_id). The grounder is in `simu
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import random
@@ -32,7 +33,12 @@ def _canonical_map(*synonyms: dict[str, tuple[str, ...]]) -> dict[str, str]:
     return out
 
 
-_CANONICAL = _canonical_map(*(w.item_names for w in WORLDS.values()))
+@functools.cache
+def _canonical(worlds: tuple[str, ...]) -> dict[str, str]:
+    """Every registered world's item names, normalised, to their canonical item."""
+    return _canonical_map(*(WORLDS[w].item_names for w in worlds))
+
+
 _NUMBER_WORDS = ("zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
 _GARBAGE = (
     "I'm sorry, I can't determine what is on the floor in this image.",
@@ -45,10 +51,10 @@ _GARBAGE = (
 
 def canonical_item(name: str) -> str | None:
     """The world's canonical item for a name a VLM used (a synonym), or None when unknown."""
-    key = normalise_item(name)
-    if key in _CANONICAL:
-        return _CANONICAL[key]
-    return _CANONICAL.get(key[:-1]) if key.endswith("s") else _CANONICAL.get(key + "s")
+    key, known = normalise_item(name), _canonical(tuple(WORLDS))  # a world registered later too
+    if key in known:
+        return known[key]
+    return known.get(key[:-1]) if key.endswith("s") else known.get(key + "s")
 
 
 def canonical_floor(description: str) -> str | None:
