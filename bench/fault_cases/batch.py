@@ -38,7 +38,7 @@ def _batch_paths(root: Path) -> dict[str, str]:
 def _make_batch_storage(paths: dict[str, str]) -> None:
     """A storage with a damaged partition, one with a stored answer holding control characters,
     one with a finished tiny day to predict from, and a folder of unreadable images."""
-    from test_pool import sample_rows
+    from pool_rows import sample_rows
 
     from vlmvac.pipeline.day import Day
 

@@ -1,7 +1,8 @@
 """What every section of bench/faults.py shares: verdicts, the CLI in a subprocess, a tiny run.
 
-Import it first: it puts the tests' stand-ins (tests/openai_stub.py, tests/tiny.py, tests/fixtures)
-on sys.path, as the cases use them.
+Import it first: it puts the tests' stand-ins (tests/openai_stub.py, tests/tiny.py, tests/fixtures,
+tests/pool_rows.py) on sys.path, as the cases use them, and the two test folders whose tests some
+cases run as they are (tests/teacher/, tests/faults/).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+sys.path += [str(ROOT / "tests" / "teacher"), str(ROOT / "tests" / "faults")]  # tests run as cases
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402

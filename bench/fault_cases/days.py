@@ -90,7 +90,7 @@ def deleted_images(tmp: Path) -> None:
 
 def pool_case(kind: str) -> Callable[[Path], None]:
     def case(tmp: Path) -> None:
-        from test_pool import sample_rows
+        from pool_rows import sample_rows
 
         from vlmvac.pool import query_readonly, refresh_catalog
 

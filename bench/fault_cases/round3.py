@@ -77,9 +77,9 @@ def key_echoed_in_a_day(tmp: Path) -> None:
 
 
 def _old_layout(root: Path) -> None:
-    from test_pool_migrate import _old_storage
+    from pool_rows import old_storage
 
-    _old_storage(root)
+    old_storage(root)
 
 
 def migrate_both_layouts(tmp: Path) -> None:
@@ -88,7 +88,7 @@ def migrate_both_layouts(tmp: Path) -> None:
     the current layout changes."""
     import pyarrow.parquet as pq
     from fixtures.faults import snapshot
-    from test_pool import RUN, sample_rows
+    from pool_rows import RUN, sample_rows
 
     from vlmvac.pool import store as store_mod
 

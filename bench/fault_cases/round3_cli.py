@@ -1,4 +1,4 @@
-"""Issue 32's fresh round, its command lines: other values and replies than tests/test_faults_*.py
+"""Issue 32's fresh round, its command lines: other values and replies than tests/faults/test_faults_*.py
 use, run as one batch; and tables that fit a terminal.
 """
 
@@ -18,7 +18,7 @@ from fixtures.faults import bad_argv
 from vlmvac.pool import Pool
 
 # ---------------------------------------------------------------- issue 32: a fresh round
-# Other values and replies than tests/test_faults_*.py use: the fixes, not the tests, again.
+# Other values and replies than tests/faults/test_faults_*.py use: the fixes, not the tests, again.
 
 KEY = "bench-key-Wq4Lp7Xz9Rm2"  # no sk- prefix: masked because it is the key, not its shape
 
@@ -33,8 +33,8 @@ def _make_round3_storage(root: Path) -> None:
     in reproduce/ and one with an empty pool/ folder."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+    from pool_rows import sample_rows
     from report_pool import make_report_pool
-    from test_pool import sample_rows
 
     st = _round3_paths(root)
     pool = Pool(st["FOREIGN"])

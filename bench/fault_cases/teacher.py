@@ -4,14 +4,12 @@ the deadlines on every teacher wait.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 from fault_cases.common import (
     GOOD,
-    ROOT,
     TINY,
     Cases,
     Outcome,
@@ -206,7 +204,6 @@ def infinite_timeout(tmp: Path) -> None:
 
 
 def sigterm_in_a_backoff(tmp: Path) -> None:
-    sys.path.insert(0, str(ROOT / "tests"))
     from test_teacher_deadlines import test_sigterm_stops_a_backfill_in_a_backoff_within_5_s as t
 
     try:

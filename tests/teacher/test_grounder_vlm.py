@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from openai_stub import OpenAIStub, Reply, is_ground_request, request_image, request_text
+from teacher_kit import KEY, vlm_grounder
 
 from vlmvac.config import GROUNDER_BOX_FORMATS, RunConfig
 from vlmvac.pipeline.backends import GROUNDERS, build_backends, check, default_grounder, truth_only
@@ -27,18 +28,12 @@ from vlmvac.teacher import (
 from vlmvac.teacher.vlm_ground import GROUND_PROMPT_VERSION, BoxParseError, smart_resize
 from vlmvac.types import Frame
 
-KEY = "sk-test-Zq8v3NnW1rTy5uIo9pAs"
 W, H = 200, 100
 
 
 def frame(i: int = 0, w: int = W, h: int = H) -> Frame:
     img = np.random.default_rng(i).integers(0, 255, (h, w, 3), dtype=np.uint8)
     return Frame(f"f{i}", img, 1)
-
-
-def grounder(stub: OpenAIStub, box_format: str = "pixels", **kw) -> VLMGrounder:
-    vlm = OpenAIVLM("qwen2.5-vl", base_url=stub.base_url, api_key=KEY, timeout_s=5.0, **kw)
-    return VLMGrounder(vlm, box_format=box_format)
 
 
 # ------------------------------------------------------------------ parsing, every convention
@@ -162,7 +157,7 @@ def test_every_box_format_is_a_config_choice_and_says_what_it_reads() -> None:
         VLMGrounder(object(), box_format="qwen")
     assert tuple(BOX_FORMATS) == GROUNDER_BOX_FORMATS
     assert all(fmt.says for fmt in BOX_FORMATS.values())
-    doc = (Path(__file__).parents[1] / "docs" / "real-teachers.md").read_text()
+    doc = (Path(__file__).parents[2] / "docs" / "real-teachers.md").read_text()
     for name in BOX_FORMATS:  # one line each
         assert doc.count(f"    - `{name}`") == 1, name
     assert BOX_FORMATS["gemini"].yx and not any(
@@ -244,7 +239,7 @@ def test_boxes_are_clipped_deduplicated_and_capped_in_the_models_order() -> None
 def test_ground_asks_the_same_model_for_json_boxes_and_returns_them() -> None:
     with OpenAIStub(ground=[Reply('{"boxes": [[10, 20, 50, 60], [100, 10, 150, 90]]}')]) as stub:
         f = frame()
-        boxes, scores = grounder(stub).ground(f, "nail", 2)
+        boxes, scores = vlm_grounder(stub).ground(f, "nail", 2)
     assert boxes.tolist() == [[10, 20, 50, 60], [100, 10, 150, 90]] and scores.tolist() == [1, 1]
     (req,) = stub.requests
     assert is_ground_request(req.body) and req.body["model"] == "qwen2.5-vl"
@@ -260,12 +255,12 @@ def test_no_box_answer_raises_nobox_naming_what_the_model_said() -> None:
         OpenAIStub(ground=[Reply("There is no nail here.")]) as stub,
         pytest.raises(NoBox, match="There is no nail here"),
     ):
-        grounder(stub).ground(frame(), "nail", 1)
+        vlm_grounder(stub).ground(frame(), "nail", 1)
 
 
 def test_none_item_is_never_asked() -> None:
     with OpenAIStub() as stub:
-        boxes, _ = grounder(stub).ground(frame(), "NONE", 1)
+        boxes, _ = vlm_grounder(stub).ground(frame(), "NONE", 1)
     assert boxes.shape == (0, 4) and not stub.requests
 
 

@@ -52,7 +52,7 @@ if importlib.util.find_spec("ultralytics") is None:
     pytest.skip("ultralytics not installed: pip install -e .[yolo]", allow_module_level=True)
 with no_network() as IMPORT_ATTEMPTS:
     # as the student imports it: offline settings first, the process's print options kept (the
-    # world's frame digests in tests/test_homes.py hash numpy reprs)
+    # world's frame digests in tests/sources/test_homes.py hash numpy reprs)
     yolo_setup.import_ultralytics(Path(tempfile.mkdtemp(prefix="vlmvac-test-ultralytics-")))
 
 from tiny import tiny_config  # noqa: E402

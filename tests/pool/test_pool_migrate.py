@@ -5,35 +5,15 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import pyarrow.parquet as pq
 import pytest
-from test_pool import RUN, sample_rows
+from pool_rows import RUN, old_storage
 
 from flows.cli import main
 from vlmvac.pool import OldLayoutError, Pool, query_readonly
 
 
-def _old_storage(root: Path) -> Path:
-    """Frames (2 days) and daily metrics in `pool/<t>/run_id=<r>/day=<d>/`, no robot_id column,
-    and a checkpoint in `checkpoints/<run>/`."""
-    pool = Pool(root)
-    for day in (1, 2):
-        pool.write_day("frames", RUN, day, sample_rows("frames", 3, day))
-    pool.write_day("daily_metrics", RUN, 1, sample_rows("daily_metrics", 1, 1))
-    for part in sorted(root.glob("pool/*/robot_id=robot-0/run_id=*/day=*/part-0.parquet")):
-        table, run, day = part.parts[-5], part.parts[-3], part.parts[-2]
-        old = root / "pool" / table / run / day / part.name
-        old.parent.mkdir(parents=True)
-        pq.write_table(pq.read_table(part).drop_columns(["robot_id"]), old)
-    for robot in root.glob("pool/*/robot_id=robot-0"):
-        shutil.rmtree(robot)
-    (root / "checkpoints" / RUN).mkdir(parents=True)
-    (root / "checkpoints" / RUN / "day-1.pt").write_bytes(b"weights")
-    return root
-
-
 def test_an_old_layout_is_refused_naming_the_command(tmp_path: Path, capsys) -> None:
-    root = _old_storage(tmp_path / "old")
+    root = old_storage(tmp_path / "old")
     with pytest.raises(OldLayoutError, match=r"`vlmvac migrate --storage .*old`"):
         Pool(root)
     with pytest.raises(OldLayoutError):
@@ -48,7 +28,7 @@ def test_an_old_layout_is_refused_naming_the_command(tmp_path: Path, capsys) -> 
 
 
 def test_migrate_converts_once(tmp_path: Path, capsys) -> None:
-    root = _old_storage(tmp_path / "old")
+    root = old_storage(tmp_path / "old")
     assert main(["migrate", "--storage", str(root)]) == 0
     assert "3 partitions moved" in capsys.readouterr().out
     pool = Pool(root)
@@ -66,7 +46,7 @@ def test_migrate_converts_once(tmp_path: Path, capsys) -> None:
 
 
 def test_migrate_leaves_a_damaged_file_and_says_so(tmp_path: Path, capsys) -> None:
-    root = _old_storage(tmp_path / "old")
+    root = old_storage(tmp_path / "old")
     bad = root / "pool" / "frames" / f"run_id={RUN}" / "day=2" / "part-0.parquet"
     bad.write_bytes(b"PAR1 not really")
     assert main(["migrate", "--storage", str(root)]) == 1

@@ -30,7 +30,7 @@ from vlmvac.teacher import (
 )
 from vlmvac.types import Frame
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GOOD = "nails, avoid, 2, wooden floor"
 
 

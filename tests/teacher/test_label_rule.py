@@ -8,12 +8,11 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+from openai_stub import OpenAIStub, Reply
+from owl_tiny import frame as owl_frame
+from owl_tiny import tiny_owl
+from teacher_kit import only, paper_frames, vlm_grounder
 
-from tests.openai_stub import OpenAIStub, Reply
-from tests.test_grounder_vlm import grounder as vlm_grounder
-from tests.test_teacher_owlvit import frame as owl_frame
-from tests.test_teacher_owlvit import tiny_owl
-from tests.test_teacher_profile import only, paper_frames
 from vlmvac.config import ConfigError, RunConfig
 from vlmvac.metrics.detection import box_iou
 from vlmvac.teacher import (

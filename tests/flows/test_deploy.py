@@ -15,7 +15,7 @@ from conftest import free_port, prefect_api, stop_process
 
 from flows.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TINY_ARGS = [
     "--base", "scratch", "--frames-per-day", "6", "--image-size", "96", "--epochs", "1",
     "--max-train-seconds", "2", "--embedder", "tfidf", "--threads", "1", "--holdout-frames", "0",

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from fixtures.faults import truncate
-from test_pool import sample_rows
+from pool_rows import RUN, old_storage, sample_rows
 
 from flows.cli import main
 from vlmvac.pool import (
@@ -357,10 +357,7 @@ def test_other_write_errors_are_not_called_a_full_disk(
 def _both_layouts(root: Path) -> tuple[Path, Path]:
     """An old-layout storage whose frames day 1 also has a current partition of 8 rows:
     (the old partition, the current one)."""
-    from test_pool import RUN
-    from test_pool_migrate import _old_storage
-
-    _old_storage(root)
+    old_storage(root)
     current = root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1"
     store_mod.write_partition(  # as a day writes it (Pool() refuses the old layout)
         current / "part-0.parquet",
@@ -389,12 +386,9 @@ def test_migrate_never_overwrites_a_partition_of_the_current_layout(tmp_path: Pa
 
 
 def test_migrate_finishes_an_interrupted_move_whose_copy_is_whole(tmp_path: Path) -> None:
-    from test_pool import RUN
-    from test_pool_migrate import _old_storage
-
     from vlmvac.pool import migrate_layout
 
-    root = _old_storage(tmp_path / "old")
+    root = old_storage(tmp_path / "old")
     old = root / "pool" / "frames" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
     new = (
         root / "pool" / "frames" / "robot_id=robot-0" / f"run_id={RUN}" / "day=1" / "part-0.parquet"
@@ -412,11 +406,10 @@ def test_a_second_migrate_waits_for_the_first_or_says_so(
     import fcntl
 
     from fixtures.faults import snapshot
-    from test_pool_migrate import _old_storage
 
     from vlmvac.pool import migrate as migrate_mod
 
-    root = _old_storage(tmp_path / "old")
+    root = old_storage(tmp_path / "old")
     monkeypatch.setattr(migrate_mod, "LOCK_WAIT_S", 0.3)
     with open(root / migrate_mod.LOCK_NAME, "a") as held:  # another migrate, mid-way
         fcntl.flock(held, fcntl.LOCK_EX)

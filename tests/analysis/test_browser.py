@@ -8,29 +8,14 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 from pathlib import Path
-from urllib.parse import urlparse
 
 import pytest
+from chromium import CHROMIUM, browser, leaves_loopback, open_offline  # noqa: F401
 from report_pool import make_report_pool
 
 from flows.cli import main
 
-_LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
-
-
-def chromium_binary() -> str | None:
-    """The system Chromium (VLMVAC_CHROMIUM, else chromium/chromium-browser on PATH), or None."""
-    if os.environ.get("VLMVAC_CHROMIUM"):
-        return os.environ["VLMVAC_CHROMIUM"]
-    for name in ("chromium", "chromium-browser", "google-chrome-stable", "google-chrome"):
-        if path := shutil.which(name):
-            return path
-    return None
-
-
-CHROMIUM = chromium_binary()
 pytestmark = [
     pytest.mark.slow,  # a real browser
     pytest.mark.skipif(
@@ -41,53 +26,7 @@ pytestmark = [
 ]
 
 
-def _leaves_loopback(url: str) -> bool:
-    u = urlparse(url)
-    if u.scheme in ("file", "data", "about", "blob"):
-        return False
-    return u.hostname not in _LOOPBACK
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run"],
-        )
-        yield b
-        b.close()
-
-
-def open_offline(
-    browser, url: str, width: int = 1400, height: int = 1000, allow_loopback: bool = False
-):
-    """A page at url whose every other request is recorded and refused: (page, requests).
-
-    With allow_loopback, requests to loopback go through (a local server's page and its API);
-    every other one is still recorded and refused.
-    """
-    context = browser.new_context(viewport={"width": width, "height": height})
-    requests: list[str] = []
-    page = context.new_page()
-    page.on("request", lambda r: requests.append(r.url))
-
-    def guard(route):
-        u = route.request.url
-        if u == url or (allow_loopback and not _leaves_loopback(u)):
-            route.continue_()
-        else:
-            route.abort()  # recorded by the request listener above
-
-    context.route("**/*", guard)
-    page.goto(url, wait_until="load")
-    page.wait_for_function("[...document.images].every(i => i.complete)")
-    return page, [u for u in requests if u != url]
-
-
-def test_the_guard_sees_a_page_that_fetches(browser, tmp_path):
+def test_the_guard_sees_a_page_that_fetches(browser, tmp_path):  # noqa: F811
     bad = tmp_path / "bad.html"
     bad.write_text(
         '<img src="https://example.invalid/a.png"><img src="http://127.0.0.1:9/b.png">'
@@ -95,11 +34,11 @@ def test_the_guard_sees_a_page_that_fetches(browser, tmp_path):
     )
     page, requests = open_offline(browser, bad.as_uri())
     page.close()
-    assert [u for u in requests if _leaves_loopback(u)] == ["https://example.invalid/a.png"]
+    assert [u for u in requests if leaves_loopback(u)] == ["https://example.invalid/a.png"]
     assert len(requests) == 3
 
 
-def test_report_page_loads_offline_with_every_image(browser, tmp_path):
+def test_report_page_loads_offline_with_every_image(browser, tmp_path):  # noqa: F811
     from playwright.sync_api import expect
 
     storage = os.environ.get("VLMVAC_REPORT_STORAGE")
@@ -108,7 +47,7 @@ def test_report_page_loads_offline_with_every_image(browser, tmp_path):
     assert main(["report", "--storage", str(root), "--no-plots", "--html", str(out)]) == 0
 
     page, requests = open_offline(browser, out.resolve().as_uri())
-    assert [u for u in requests if _leaves_loopback(u)] == [], "requests left loopback"
+    assert [u for u in requests if leaves_loopback(u)] == [], "requests left loopback"
     assert requests == [], "a self-contained page fetches nothing, not even from disk"
 
     images = page.evaluate(

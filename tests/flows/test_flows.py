@@ -20,7 +20,7 @@ def test_backfill_three_days_through_prefect(tmp_path):
 
     # the real MiniLM model; epochs alone bound training, so the runs below can match exactly
     cfg = tiny_config(tmp_path, embedder="minilm", max_train_seconds=None).to_dict()
-    quiet = Progress(plots=False)  # the day artifacts' plots: tests/test_prefect_ui.py
+    quiet = Progress(plots=False)  # the day artifacts' plots: tests/flows/test_prefect_ui.py
     # the session's server holds other tests' runs too: look only at what this backfill made
     earlier, since = {a.id for a in server_artifacts(kind="progress")}, datetime.now(timezone.utc)
     rows = backfill(cfg, days=3, methods=["replay", "naive"], seeds=[0], workers=2, progress=quiet)
@@ -189,7 +189,7 @@ def test_nightly_with_html_links_the_report_in_an_artifact(tmp_path):
 @pytest.mark.usefixtures("prefect_harness")
 def test_no_plots_leaves_the_plots_out_of_each_days_artifact(tmp_path, capsys):
     """`vlmvac backfill --no-plots`: no PNG files, and each day's markdown artifact says that its
-    plots are off instead of drawing them (with plots: tests/test_prefect_ui.py)."""
+    plots are off instead of drawing them (with plots: tests/flows/test_prefect_ui.py)."""
     from flows.cli import main
 
     argv = ["backfill", "--days", "1", "--methods", "naive", "--workers", "1", *CLI_TINY]
@@ -227,7 +227,7 @@ def test_a_progress_is_itself_in_its_own_process_and_quiet_in_another():
         ("replay-s0", 3, None),
     ]
     code = "import pickle, sys; p = pickle.loads(sys.stdin.buffer.read()); print(p.bars, p)"
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     out = subprocess.run(
         [sys.executable, "-c", code], input=pickle.dumps(progress), capture_output=True, cwd=root
     )

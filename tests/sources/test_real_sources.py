@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 from openai_stub import OpenAIStub, Reply
-from test_teacher_owlvit import tiny_owl
+from owl_tiny import tiny_owl
 from tiny import tiny_config
 
 from vlmvac.config import RunConfig

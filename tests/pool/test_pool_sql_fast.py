@@ -11,11 +11,11 @@ from pathlib import Path
 import duckdb
 import numpy as np
 import pytest
-from test_pool import RUN, sample_rows
+from pool_rows import RUN, sample_rows
 
 from vlmvac.pool import DamagedPartitionError, ImageStore, Pool, query_readonly, remote
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 HEAVY = {"torch", "prefect", "sklearn", "s3fs", "cv2", "matplotlib", "transformers"}
 
 

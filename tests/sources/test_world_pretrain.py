@@ -25,7 +25,7 @@ from vlmvac.sources.world.pretrain import (
 )
 from vlmvac.sources.world.render import iou
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 S = 96
 # sha256 of make_pretrain_frames(0, 8, 64) per PRETRAIN_WORLD_VERSION: pretrained weights are
 # cached by a key holding the version, so any change to the pixels must come with a bump.

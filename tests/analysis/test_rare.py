@@ -13,7 +13,7 @@ from vlmvac.pipeline.day import Day
 from vlmvac.sources.world import Home, home_for, rare_categories
 from vlmvac.types import AVOID, Detections, Label
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _home(items: dict[str, tuple[str, ...]], common: tuple[str, ...] = ("dust",)) -> Home:

@@ -33,7 +33,7 @@ SPECIFIC = {
     "zigzag carpet": {"lego", "puzzle piece", "ring", "USB drive"},
 }
 COMMON = {"crumbs", "NONE", "sprinkles"}
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _digest(frames) -> str:

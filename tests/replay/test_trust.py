@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tiny import tiny_config
 
-from tests.tiny import tiny_config
 from vlmvac.config import ConfigError, RunConfig
 from vlmvac.pipeline.day import Day
 from vlmvac.pool import Pool

@@ -13,8 +13,8 @@ import os
 from pathlib import Path
 
 import pytest
+from chromium import CHROMIUM, browser, leaves_loopback, open_offline  # noqa: F401
 from conftest import prefect_api, server_artifacts
-from test_browser import CHROMIUM, _leaves_loopback, browser, open_offline  # noqa: F401
 from tiny import tiny_config
 
 
@@ -63,7 +63,9 @@ def test_each_day_has_its_artifacts_and_the_backfill_its_progress(backfilled):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium binary (see tests/test_browser.py)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="no Chromium binary (see tests/analysis/test_browser.py)"
+)
 def test_a_days_artifact_page_in_the_prefect_ui(backfilled, browser, tmp_path):  # noqa: F811
     from playwright.sync_api import expect
 
@@ -90,7 +92,7 @@ def test_a_days_artifact_page_in_the_prefect_ui(backfilled, browser, tmp_path): 
     shot = tmp_path / "prefect-ui.png"
     page.screenshot(path=str(shot))
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert [u for u in requests if _leaves_loopback(u)] == [], "requests left loopback"
+    assert [u for u in requests if leaves_loopback(u)] == [], "requests left loopback"
     if keep := os.environ.get("VLMVAC_SCREENSHOT_DIR"):
         from PIL import Image
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from report_pool import make_report_pool
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--frames-per-day", "6", "--image-size", "64", "--epochs", "1", "--threads", "1"]
 TINY += [
     "--embedder",

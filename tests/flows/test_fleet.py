@@ -16,7 +16,7 @@ from vlmvac.pool import Pool
 from vlmvac.sources.world import home_for
 from vlmvac.storage import location
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CLI_TINY = [*TINY_ARGS, "--no-plots"]
 
 

@@ -18,7 +18,7 @@ from vlmvac.teacher.simulated_ground import SimulatedGrounder
 from vlmvac.types import Frame
 
 GOLDEN = json.loads(
-    (Path(__file__).parent / "fixtures" / "oracle_golden.json").read_text(encoding="utf-8")
+    (Path(__file__).parents[1] / "fixtures" / "oracle_golden.json").read_text(encoding="utf-8")
 )
 HEADER: dict = GOLDEN["header"]
 RECORDS: list[dict] = GOLDEN["records"]

@@ -7,6 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
+from teacher_kit import RATE, only, paper_frames
 
 from vlmvac.config import ConfigError, RunConfig
 from vlmvac.metrics.detection import box_iou
@@ -28,14 +29,6 @@ from vlmvac.teacher.profile import TeacherProfile, make_profile, rates
 from vlmvac.teacher.simulated_ground import loose_box, miss_rates
 from vlmvac.types import AVOID, Frame, Label
 
-RATE = 0.25  # each knob's rate in the rate tests: large enough to see, small enough to count
-
-
-@lru_cache(maxsize=1)
-def paper_frames() -> tuple:
-    """Days 1-3 of world seed 0 at 64 px: 832 frames over the three rooms."""
-    return tuple(f for d in (1, 2, 3) for f in make_day(0, d, image_size=64))
-
 
 @lru_cache(maxsize=1)
 def large_frames() -> tuple:
@@ -54,13 +47,6 @@ def faint_frames(n: int) -> list[Frame]:
         truth = Label("nails", "avoid", 2, "gray carpet", boxes, np.full(2, AVOID))
         out.append(Frame(f"faint-{i}", img, 1, "gray carpet", truth))
     return out
-
-
-def only(knob: str, rate: float = RATE, consistency: float = 0.0) -> TeacherProfile:
-    """A profile with one knob at `rate`, every other rate at 0, errors independent per frame
-    unless `consistency` says otherwise."""
-    changes = {knob: rate, "consistency": consistency}
-    return dataclasses.replace(make_profile("oracle"), name="test", **changes)
 
 
 def kept(found: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
