@@ -201,7 +201,9 @@ def folder_case(kind: str) -> Callable[[Path], None]:
 
 def killed_backfill(sig: int) -> Callable[[Path], None]:
     def case(tmp: Path) -> None:
-        from test_faults_cli import test_killing_a_backfill_reaps_its_temporary_prefect_server as t
+        from test_faults_cli_signals import (
+            test_killing_a_backfill_reaps_its_temporary_prefect_server as t,
+        )
 
         try:
             t(tmp, sig)
