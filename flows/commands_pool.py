@@ -1,5 +1,5 @@
 """The commands that read the pool: `sql`, `report` and `migrate`. They import neither Prefect
-nor torch, so they answer in well under a second (tests/test_pool_sql_fast.py)."""
+nor torch, so they answer in well under a second (tests/pool/test_pool_sql_fast.py)."""
 
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ class Label:
     classes: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
     # The item's size class in the large world (small/large; None: the paper's world, or NONE).
     # Out of repr: frame digests hash repr(truth), and a paper-world label (size None) must
-    # digest by what it shows alone, as the digests pinned in tests/test_homes.py do.
+    # digest by what it shows alone, as the digests pinned in tests/sources/test_homes.py do.
     size: str | None = field(default=None, repr=False)
 
     def text(self) -> str:

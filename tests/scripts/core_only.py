@@ -84,7 +84,6 @@ if __name__ == "__main__":
         sys.exit("the guard let a dev-only package through")
 
     from prefect import Flow
-
     from vlmvac_flows.cli import main
 
     tiny = ["--frames-per-day", "6", "--image-size", "64", "--epochs", "1", "--embedder", "tfidf"]

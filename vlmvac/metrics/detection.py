@@ -136,7 +136,7 @@ def evaluate_paper(
     smoothed, interpolated mean-F1 curve peaks, so its F1 is never below a good threshold's. Its
     matcher (8.4: greedy by confidence, each box taking its best free target) marks the same boxes
     as `match_boxes`; at conf 0.9 its own curves give exactly these P and R
-    (tests/test_metrics.py, against `ultralytics.utils.metrics.ap_per_class`). Where boxes just
+    (tests/metrics/test_metrics.py, against `ultralytics.utils.metrics.ap_per_class`). Where boxes just
     above 0.9 are mostly wrong, its F1 is far above this one (docs/protocol.md).
 
     Only classes with at least one labelled box count (as in ultralytics); a class with labels but
