@@ -107,6 +107,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     from vlmvac.analysis import report
     from vlmvac.analysis.reproduce import reproduce_results
+    from vlmvac.pipeline.backends import report_traits
 
     from .backfill import backfill, sweep_run
 
@@ -137,7 +138,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         b: [sweep_run(base, m, s, f"-b{b}") for s in args.seeds for m in ms]
         for b, ms in sweep.items()
     }
-    table, extra = reproduce_results(cfg, runs, swept, plots=not args.no_plots)
+    table, extra = reproduce_results(
+        cfg, runs, swept, plots=not args.no_plots, traits=report_traits
+    )
     if args.format == "json":
         report.render(cfg.storage, plots=not args.no_plots)  # per-day tables and plots on disk
         print(json.dumps({**table.to_json(args.seeds), **extra}))

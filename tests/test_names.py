@@ -19,9 +19,6 @@ COMPARED = re.compile(
 # The registries themselves, where names belong (the energy meter's `source` is its own list of
 # meters, nvml / rapl / estimate, not a frame source).
 REGISTRIES = {"vlmvac/registry.py", "vlmvac/pipeline/backends.py", "vlmvac/metrics/energy.py"}
-# Known and left: Table I shows the simulated teacher's profile, and the report may not import
-# the teachers (torch, OpenCV) to ask the registry.
-LEFT = {("vlmvac/analysis/table1.py", 'teacher == "simulated"')}
 
 
 def _comparisons() -> list[tuple[str, int, str]]:
@@ -33,7 +30,7 @@ def _comparisons() -> list[tuple[str, int, str]]:
                 continue
             for n, line in enumerate(path.read_text().splitlines(), 1):
                 code = line.split("#", 1)[0]
-                if COMPARED.search(code) and not any(rel == f and s in code for f, s in LEFT):
+                if COMPARED.search(code):
                     found.append((rel, n, line.strip()))
     return found
 

@@ -127,6 +127,7 @@ def _scored(method, seed, day, teacher_f1, iou, queries, audits=0):
 
 
 SIMULATED = {"teacher": "simulated", "teacher_profile": "default", "teacher_error_scale": 1.0}
+SIMULATED["teacher_has_profile"] = True  # as the simulated teacher's days store it
 
 
 def test_the_teachers_scorecard_is_weighted_by_its_answers_over_every_day():
@@ -154,7 +155,8 @@ def test_a_teacher_without_truth_has_null_scores_and_says_so():
     rows = [_scored("replay", 0, d, None, None, queries=5) for d in (1, 2)]
     for r in rows:
         r["teacher_naming_inconsistency"] = None
-    table = TableOne.build(rows, setups={"replay-s0": {**SIMULATED, "teacher": "openai"}})
+    openai = {**SIMULATED, "teacher": "openai", "teacher_has_profile": False}
+    table = TableOne.build(rows, setups={"replay-s0": openai})
     got = table.to_json([0])["teacher"]
     assert got["teacher"] == "openai" and got["profile"] is None
     assert all(got[k] is None for k in ("f1_vs_truth", "box_iou_median", "hallucination"))

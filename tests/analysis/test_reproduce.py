@@ -4,6 +4,7 @@ from report_pool import f1_of, make_report_pool
 
 from vlmvac.analysis.reproduce import reproduce_results
 from vlmvac.config import RunConfig
+from vlmvac.pipeline.backends import report_traits
 
 
 def test_table_one_of_the_runs_asked_for_only(tmp_path):
@@ -33,8 +34,8 @@ def test_the_json_names_the_runs_teacher_and_scores_it_over_every_day(tmp_path):
         pool.write_day("daily_metrics", "replay-s1", day, row)
     cfg = RunConfig.from_dict({"storage": str(root), "teacher_profile": "oracle"})
     runs = [RunConfig.from_dict({**cfg.to_dict(), "method": "replay", "seed": 1, "run_id": ""})]
-    teacher = reproduce_results(cfg, runs)[0].to_json([1])["teacher"]
-    # the registered config holds no teacher field: the asked-for config names it
+    teacher = reproduce_results(cfg, runs, traits=report_traits)[0].to_json([1])["teacher"]
+    # the registered config holds no teacher field: the asked-for config and its traits name it
     assert (teacher["teacher"], teacher["profile"], teacher["days"]) == (
         "simulated",
         "oracle",

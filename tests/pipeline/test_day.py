@@ -204,3 +204,15 @@ def test_a_strategy_that_needs_uncertainty_gets_the_gating_students(tmp_path, mo
     # a trained student's confidences, not the no-student 1s (a student of one tiny night may
     # give every frame the same one)
     assert np.all(day2 < 1.0)
+
+
+@pytest.mark.slow
+def test_a_days_record_lets_the_report_name_its_teachers_profile(tmp_path):
+    from vlmvac.analysis.load import build_table, load_metrics
+
+    quick = dict(base="scratch", holdout_frames=0, teacher_profile="paper")
+    steps.Day.run(_cfg(tmp_path / "sim", **quick), 1)
+    caption = build_table(tmp_path / "sim", load_metrics(tmp_path / "sim")).caption()
+    assert "teacher: simulated, profile paper;" in caption
+    stored = json.loads(Pool(tmp_path / "sim").read("runs").to_pylist()[0]["config_json"])
+    assert stored["teacher_has_profile"] is True and stored["teacher_profile"] == "paper"

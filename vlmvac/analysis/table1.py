@@ -216,8 +216,9 @@ def teacher_summary(metrics: list[dict], setups: dict[str, dict] | None = None) 
     setups = setups or {}
     ids = {r["run_id"] for r in metrics}
     teacher = _setup(setups, ids, "teacher")
-    profile = _setup(setups, ids, "teacher_profile") if teacher == "simulated" else None
-    scale = _setup(setups, ids, "teacher_error_scale") if teacher == "simulated" else None
+    profiled = _setup(setups, ids, "teacher_has_profile") == "True"  # stored by the run's day
+    profile = _setup(setups, ids, "teacher_profile") if profiled else None
+    scale = _setup(setups, ids, "teacher_error_scale") if profiled else None
     values = {}
     for col, name in TEACHER_COLUMNS.items():
         rs = [r for r in metrics if not missing(r.get(col))]

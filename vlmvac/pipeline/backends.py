@@ -174,6 +174,12 @@ def default_grounder(teacher: str) -> str:
     return TEACHERS.trait(teacher, "default_grounder", "simulated")
 
 
+def report_traits(cfg: RunConfig) -> dict:
+    """What the run's backends say of themselves that a report needs, stored with its config:
+    whether the teacher's error profile shapes its answers (Table I then names the profile)."""
+    return {"teacher_has_profile": bool(TEACHERS.trait(cfg.teacher, "has_profile", False))}
+
+
 def audit_share(cfg: RunConfig) -> float:
     """The share of confident frames also asked, to score the student (see `audit_fraction`):
     the config's, else the teacher's own (all for a free one, 5% for a paid one)."""

@@ -32,6 +32,7 @@ from vlmvac.pipeline.backends import (
     build_backends,
     check,
     has_truth,
+    report_traits,
     resolve,
 )
 from vlmvac.pipeline.features import clustered, uncertainty
@@ -243,7 +244,7 @@ class Day:
             for r, vec in zip(results, self._embed(results))
         ]
         pool = self.backends.pool
-        record_run(self.cfg, pool)
+        record_run(self.cfg, pool, report_traits(self.cfg))
         pool.write_day("frames", self.cfg.run_id, self.day, frame_rows)
         pool.write_day("experiences", self.cfg.run_id, self.day, exp_rows)
         statuses = [r.status for r in results if r.frame_id not in audit_ids]

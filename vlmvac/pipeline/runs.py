@@ -16,13 +16,14 @@ class RunConfigChanged(ValueError):
     """A run with finished days asked to go on under settings that change its results."""
 
 
-def record_run(cfg: RunConfig, pool: Pool | None = None) -> None:
+def record_run(cfg: RunConfig, pool: Pool | None = None, traits: dict | None = None) -> None:
     """Write the run's configuration to `runs` (replacing the stored one), so `serve` and
-    `report` find it; unchecked: a day does so once its own rows are about to be written, after
-    `check_unchanged` passed at its start."""
+    `report` find it, with `traits`: what its backends say of themselves that a report reads
+    without importing them (`backends.report_traits`). Unchecked: a day does so once its own
+    rows are about to be written, after `check_unchanged` passed at its start."""
     pool = pool or Pool(cfg.storage, cfg.robot_id)
     keys = run_keys(cfg.run_id, cfg.method, cfg.seed, 0, cfg.robot_id)
-    pool.write_day("runs", cfg.run_id, 0, [run_row(keys, cfg.to_dict())])
+    pool.write_day("runs", cfg.run_id, 0, [run_row(keys, {**cfg.to_dict(), **(traits or {})})])
 
 
 def check_unchanged(cfg: RunConfig, pool: Pool | None = None, day: int | None = None) -> None:

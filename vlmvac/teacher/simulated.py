@@ -164,6 +164,7 @@ class SimulatedVLM:
     prompt_version = PROMPT_VERSION
     needs_truth = True
     default_grounder = "simulated"
+    has_profile = True  # --teacher-profile and --teacher-error-scale shape its answers
     audit_share = 1.0  # free to ask: every confident frame is also scored against it
 
     def __init__(
