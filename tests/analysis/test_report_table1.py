@@ -45,7 +45,7 @@ def test_pm_is_mean_plus_minus_std_with_one_missing_mark():
 
 
 def test_a_cell_is_written_one_way():
-    assert cell(None) == cell(float("nan")) == MISSING and cell(float("nan"), nan="nan") == "nan"
+    assert cell(None) == cell(float("nan")) == MISSING
     assert cell(0.12345) == "0.123" and cell(99.9994) == "99.999" and cell(1234.5) == "1234"
     assert cell(3) == "3" and cell("a|b") == "a|b" and cell(True) == "True"
 
@@ -60,7 +60,7 @@ def test_every_rendering_writes_table_ones_cells_with_cell():
         assert energy.isdigit() and holdout == MISSING, (energy, holdout)
         assert f" {energy} " in text[r.method] and f"| {energy} |" in md[r.method]
         assert md[r.method].endswith(f"| {holdout} |")
-        assert text[r.method].endswith(f" {cell(r.holdout_f1, nan='nan')}")  # text's own NaN
+        assert text[r.method].endswith(f" {holdout}")  # no value: "-" in every rendering
         tds = re.search(f'<tr data-method="{r.method}">(.*?)</tr>', page).group(1)
         assert f">{energy}</td>" in tds and tds.endswith(f">{holdout}</td>")
 

@@ -32,7 +32,7 @@ def format_table(header: list[str], rows: list[list]) -> str:
 
 
 def _fmt(c) -> str:
-    return escape_controls(cell(c, nan="nan"))
+    return escape_controls(cell(c))
 
 
 def table_one(table: TableOne) -> str:

@@ -101,14 +101,14 @@ def missing(v: object) -> bool:
     return v is None or (isinstance(v, float) and math.isnan(v))
 
 
-def cell(v: object, nan: str = MISSING) -> str:
-    """A cell as every renderer writes it: MISSING for None, `nan` for NaN, a float to 3 decimals
-    (whole from 100 on), anything else as `str`; each renderer escapes it for its medium."""
+def cell(v: object) -> str:
+    """A cell as every renderer writes it: MISSING for None and NaN, a float to 3 decimals (whole
+    from 100 on), anything else as `str`; each renderer escapes it for its medium."""
     if v is None:
         return MISSING
     if isinstance(v, float):
         if math.isnan(v):
-            return nan
+            return MISSING
         return f"{v:.3f}" if abs(v) < 100 else f"{v:.0f}"
     return str(v)
 
