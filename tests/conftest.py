@@ -21,6 +21,16 @@ import flows  # noqa: E402, F401
 pytest_plugins = ["fixtures.faults"]
 
 
+def pytest_unconfigure(config) -> None:
+    """Stop the temporary Prefect servers in-process CLI calls left running, while their logger
+    still has a console: at exit each logs its stop to pytest's closed capture (a traceback)."""
+    with contextlib.suppress(Exception):
+        from prefect.server.api.server import SubprocessASGIServer
+
+        for server in list(SubprocessASGIServer._instances.values()):
+            server.stop()
+
+
 @pytest.fixture(scope="session")
 def prefect_harness():
     """One temporary Prefect server for the whole session (cold start is 8-20 s here)."""
