@@ -72,7 +72,26 @@ def l2_normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
-class MiniLMEmbedder:
+class _Local:
+    """An embedder that runs here, with nothing to take from a run's config."""
+
+    dim: int
+
+    @staticmethod
+    def options(cfg: RunConfig) -> dict[str, Any]:
+        """What a run's config passes to the constructor: nothing."""
+        return {}
+
+    def embed(self, texts: list[str]) -> np.ndarray:
+        if not texts:
+            return np.zeros((0, self.dim), np.float32)
+        return self._encode(list(texts))
+
+    def _encode(self, texts: list[str]) -> np.ndarray:
+        raise NotImplementedError
+
+
+class MiniLMEmbedder(_Local):
     """all-MiniLM-L6-v2 via sentence-transformers, from a local folder (default: the bundled copy)."""
 
     name = "minilm"
@@ -97,21 +116,14 @@ class MiniLMEmbedder:
         self.model = SentenceTransformer(str(model_path), device=device)
         self.batch_size = batch_size
 
-    @staticmethod
-    def options(cfg: RunConfig) -> dict[str, Any]:
-        """What a run's config passes to the constructor: nothing, the bundled model."""
-        return {}
-
-    def embed(self, texts: list[str]) -> np.ndarray:
-        if not texts:
-            return np.zeros((0, self.dim), np.float32)
+    def _encode(self, texts: list[str]) -> np.ndarray:
         vecs = self.model.encode(
-            list(texts), batch_size=self.batch_size, convert_to_numpy=True, show_progress_bar=False
+            texts, batch_size=self.batch_size, convert_to_numpy=True, show_progress_bar=False
         )
         return l2_normalise(vecs)
 
 
-class TfidfEmbedder:
+class TfidfEmbedder(_Local):
     """Model-free fallback: hashed character n-grams (2-4) with sublinear tf, no fitting state."""
 
     name = "tfidf"
@@ -124,14 +136,7 @@ class TfidfEmbedder:
             analyzer="char_wb", ngram_range=(2, 4), n_features=dim, alternate_sign=False, norm=None
         )
 
-    @staticmethod
-    def options(cfg: RunConfig) -> dict[str, Any]:
-        """What a run's config passes to the constructor: nothing, it has no model."""
-        return {}
-
-    def embed(self, texts: list[str]) -> np.ndarray:
-        if not texts:
-            return np.zeros((0, self.dim), np.float32)
+    def _encode(self, texts: list[str]) -> np.ndarray:
         x = self.vectorizer.transform([t.lower() for t in texts]).toarray()
         return l2_normalise(np.log1p(x))
 

@@ -12,7 +12,7 @@ import torch
 
 from vlmvac.metrics.detection import match_boxes
 from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
-from vlmvac.student.familiarity import Familiarity, familiarity_of, fit_familiarity
+from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
 from vlmvac.student.model import StudentNet, decode
 from vlmvac.student.train import (
@@ -54,7 +54,7 @@ def default_input_size(image_size: int) -> int:
     return max(64, math.ceil(image_size * 0.75 / 16) * 16)
 
 
-class BuiltinStudent:
+class BuiltinStudent(FamiliarDetector):
     """Centre-heatmap detector for avoid items plus a frame-level suck head, Platt-calibrated."""
 
     def __init__(
@@ -145,24 +145,13 @@ class BuiltinStudent:
         boxes[..., 1::2] = np.clip(boxes[..., 1::2], 0, sizes[:, None, 0:1])
         return np.concatenate(logits), boxes.astype(np.float32), np.concatenate(suck), sizes
 
-    def predict(
-        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
-    ) -> list[Detections]:
-        """Per image: avoid boxes and the full-frame suck box, with calibrated confidences."""
-        return self.detect(images, batch_size)[0]
-
-    def detect(
-        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
+    def _predict(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int
     ) -> tuple[list[Detections], np.ndarray]:
-        """`predict`'s detections, plus each frame's familiarity in (0, 1] (1: no bank yet).
-
-        The familiarity factor is for the gate only (`ood_gate`): detections and every metric
-        use the calibrated confidences alone.
-        """
+        """Avoid boxes and the full-frame suck box per image, and the pooled features."""
         logits, boxes, suck, sizes = self._raw(images, batch_size)
         p_avoid = self.cal_avoid(logits)
         p_suck = self.cal_suck(suck)
-        fam = familiarity_of(self.familiarity, self._last_features, len(logits))
         out = []
         for i in range(len(logits)):
             keep = p_avoid[i] >= self.min_score
@@ -182,7 +171,7 @@ class BuiltinStudent:
                     np.concatenate(c)[order],
                 )
             )
-        return out, fam
+        return out, self._last_features
 
     def loss(self, images: Sequence[np.ndarray] | np.ndarray, labels: Sequence[Label]) -> float:
         """The training loss on these frames without augmentation, in eval mode."""

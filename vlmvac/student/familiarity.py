@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vlmvac.types import Detections
+
 BANK_SIZE = 512
 QUANTILE = 0.99
 POWER = 2.0
@@ -53,6 +55,35 @@ def familiarity_of(bank: Familiarity | None, feats: np.ndarray, n: int) -> np.nd
     if bank is None or not n:
         return np.ones(n, np.float32)
     return bank.factor(feats)
+
+
+class FamiliarDetector:
+    """`predict` and `detect` for a student whose `_predict` gives detections and pooled
+    backbone features (FEATURE_LAYERS) in one pass."""
+
+    familiarity: Familiarity | None
+
+    def _predict(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int
+    ) -> tuple[list[Detections], np.ndarray]:
+        raise NotImplementedError
+
+    def predict(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
+    ) -> list[Detections]:
+        """Per RGB image: boxes (original pixel xyxy), confidences and classes."""
+        return self._predict(images, batch_size)[0]
+
+    def detect(
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
+    ) -> tuple[list[Detections], np.ndarray]:
+        """`predict`'s detections, plus each frame's familiarity in (0, 1] (1: no bank yet).
+
+        The factor is for the gate only (`ood_gate`): detections and every metric use the
+        student's confidences alone.
+        """
+        dets, feats = self._predict(images, batch_size)
+        return dets, familiarity_of(self.familiarity, feats, len(dets))
 
 
 def fit_familiarity(train: np.ndarray, held_out: np.ndarray | None, seed: int = 0) -> Familiarity:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from vlmvac.student.familiarity import Familiarity, familiarity_of, fit_familiarity
+from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.train import TrainStats
 from vlmvac.student.yolo_ckpt import read_familiarity, save_unfitted, write_familiarity
 from vlmvac.student.yolo_recipe import recipe_overrides
@@ -39,7 +39,7 @@ MIN_CONF = 0.01  # confidence floor of predict: the gate and F1 look at much hig
 FEATURE_LAYERS = (4, 6, 9)
 
 
-class YoloStudent:
+class YoloStudent(FamiliarDetector):
     """YOLOv8n (ultralytics) behind the BuiltinStudent interface: predict, fit, save, load."""
 
     takes_weights = True  # --student-weights replaces the pretrained base
@@ -160,22 +160,6 @@ class YoloStudent:
     def n_params(self) -> int:
         """Number of parameters of the network."""
         return sum(p.numel() for p in self.model.model.parameters())
-
-    def predict(
-        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
-    ) -> list[Detections]:
-        """Per RGB image: boxes (original pixel xyxy), confidences >= 0.01 and classes."""
-        return self._predict(images, batch_size)[0]
-
-    def detect(
-        self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64
-    ) -> tuple[list[Detections], np.ndarray]:
-        """`predict`'s detections, plus each frame's familiarity in (0, 1] (1: no bank yet).
-
-        The factor is for the gate only (`ood_gate`): detections keep YOLO's own confidences.
-        """
-        dets, feats = self._predict(images, batch_size)
-        return dets, familiarity_of(self.familiarity, feats, len(dets))
 
     def features(self, images: list[np.ndarray] | np.ndarray, batch_size: int = 64) -> np.ndarray:
         """(N, D) pooled backbone features (FEATURE_LAYERS) of each frame, as the bank holds."""
