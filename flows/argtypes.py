@@ -10,10 +10,9 @@ import argparse
 import math
 import re
 import typing
-from dataclasses import fields
 from pathlib import Path
 
-from vlmvac.config import RunConfig
+from vlmvac.config import option_hints, run_options
 from vlmvac.printable import escape_controls
 from vlmvac.storage import StoragePath, filesystem, is_remote, location
 
@@ -39,8 +38,8 @@ def field_type(hint: typing.Any) -> type:
     return args[0] if args else hint
 
 
-FIELDS = {f.name: f for f in fields(RunConfig)}
-HINTS = typing.get_type_hints(RunConfig)  # once: evaluating them per option costs 0.1 s a parser
+FIELDS = {name: f for name, (_, f) in run_options().items()}  # option name -> its field
+HINTS = option_hints()  # once: evaluating them per option costs 0.1 s a parser
 
 
 def csv_list(s: str, kind: type = str) -> list:

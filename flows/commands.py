@@ -122,7 +122,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             f"{', '.join(methods)} x seeds {', '.join(map(str, args.seeds))}, {cfg.days} days, "
             f"{cfg.epochs} epochs a night for every method, buffer {main_size}"
             + (f" (sweep: {', '.join(map(str, sizes))})" if sweep else "")
-            + f", student {cfg.student} on {cfg.device}; storage {cfg.storage}"
+            + f", student {cfg.student} on {cfg.yolo.device}; storage {cfg.storage}"
         )
     t0 = time.perf_counter()
     _base_first(args)

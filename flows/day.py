@@ -84,9 +84,9 @@ record_metrics = task(
 
 def _api_key(cfg: RunConfig) -> str | None:
     """The teacher's API key from a Prefect Secret block (never a flow parameter)."""
-    if not cfg.teacher_api_key_secret:
+    if not cfg.endpoint.api_key_secret:
         return None
-    return Secret.load(cfg.teacher_api_key_secret).get()
+    return Secret.load(cfg.endpoint.api_key_secret).get()
 
 
 def day_backends(cfg: RunConfig, day: int) -> Backends:

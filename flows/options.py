@@ -126,14 +126,14 @@ def checked_config(args: argparse.Namespace) -> None:
         )
     if cfg.storage.exists() and not cfg.storage.is_dir():
         args.parser.error(f"argument --storage: {cfg.storage} is a file, not a folder")
-    keyed = cfg.teacher_base_url or cfg.teacher_api_key_secret or os.environ.get("OPENAI_API_KEY")
+    keyed = cfg.endpoint.base_url or cfg.endpoint.api_key_secret or os.environ.get("OPENAI_API_KEY")
     for name in [] if keyed else backends().key_users(cfg):
         args.parser.error(
             f"argument --{name}: {getattr(cfg, name)} needs a key: set OPENAI_API_KEY, or "
             "--teacher-api-key-secret, or --teacher-base-url for a local server"
         )
     users = backends().key_users(cfg)
-    if "grounder" in users and "teacher" not in users and not cfg.teacher_base_url:
+    if "grounder" in users and "teacher" not in users and not cfg.endpoint.base_url:
         # never OpenAI's endpoint (and bill) by default for a teacher that asks no endpoint
         args.parser.error(
             f"argument --grounder: {cfg.grounder} asks the teacher's endpoint, which the "

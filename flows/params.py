@@ -6,23 +6,22 @@ and a run with an unknown key or a value out of range is refused before it start
 
 from __future__ import annotations
 
-import typing
-from dataclasses import MISSING, fields
+from dataclasses import MISSING
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
-from vlmvac.config import ConfigError, RunConfig
+from vlmvac.config import ConfigError, RunConfig, option_hints, run_options
 from vlmvac.pipeline.backends import check
 from vlmvac.storage import RemotePath, StoragePath
 
-_HINTS = typing.get_type_hints(RunConfig)
+_HINTS = option_hints()
 
 
-def _field(f: Any) -> tuple[Any, Any]:
-    """The pydantic (type, Field) of one RunConfig field: its help, bounds and choices."""
-    hint = str if _HINTS[f.name] in (Path, StoragePath) else _HINTS[f.name]
+def _field(name: str, f: Any) -> tuple[Any, Any]:
+    """The pydantic (type, Field) of one RunConfig option: its help, bounds and choices."""
+    hint = str if _HINTS[name] in (Path, StoragePath) else _HINTS[name]
     meta = f.metadata
     if meta.get("choices"):
         hint = Literal[tuple(meta["choices"])]
@@ -55,7 +54,7 @@ RunConfigModel = create_model(
     "RunConfigModel",
     __base__=_Base,
     __doc__="Everything that determines one run (one method, one seed) of the operating day.",
-    **{f.name: _field(f) for f in fields(RunConfig)},
+    **{name: _field(name, f) for name, (_, f) in run_options().items()},
 )
 
 

@@ -21,7 +21,7 @@ CLI_TINY += ["--base", "scratch", "--holdout-frames", "0", "--energy-idle-s", "0
 
 def tiny_config(storage, **kw) -> RunConfig:
     """A tiny run under `storage`; keyword arguments override `TINY`."""
-    return RunConfig(storage=storage, **{**TINY, **kw})
+    return RunConfig.from_options(storage=storage, **{**TINY, **kw})
 
 
 def teacher_cfg(tmp_path, url: str, **kw) -> RunConfig:

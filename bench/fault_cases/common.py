@@ -68,7 +68,7 @@ def cli(argv: list[str], tmp: Path, want: int = 2, limit: float = 120, env: dict
 
 def cfg(tmp: Path, **kw) -> RunConfig:
     """A tiny run under tmp/store."""
-    return RunConfig(storage=tmp / "store", **{**TINY, **kw})
+    return RunConfig.from_options(storage=tmp / "store", **{**TINY, **kw})
 
 
 def dead_url() -> str:

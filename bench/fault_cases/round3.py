@@ -160,8 +160,14 @@ def no_config_before_work(tmp: Path) -> None:
     expect(not (c.storage / "pool" / "runs").exists(), "runs written by a day that did no work")
     (tmp / "frames").mkdir()
     (tmp / "frames" / "a.jpg").write_bytes(b"\xff\xd8 truncated")
-    c = cfg(tmp / "b", source=f"folder:{tmp / 'frames'}", gate_threshold=0.0, audit_fraction=0.0)
-    c.teacher, c.teacher_base_url = "openai", "http://127.0.0.1:9/v1"
+    c = cfg(
+        tmp / "b",
+        source=f"folder:{tmp / 'frames'}",
+        gate_threshold=0.0,
+        audit_fraction=0.0,
+        teacher="openai",
+        teacher_base_url="http://127.0.0.1:9/v1",
+    )
     try:
         Day.run(c, 1)
         raise Outcome("silent", "a day with no frame decoded finished")
@@ -246,8 +252,13 @@ def poisoned_grounding(broken: str) -> Callable[[Path], None]:
         with OpenAIStub(
             default=Reply(GOOD), ground=[bad], ground_default=Reply('{"boxes": [[2, 2, 9, 9]]}')
         ) as stub:
-            c = teacher_cfg(tmp, stub.base_url, grounder="vlm", teacher_concurrency=1)
-            c.grounder_box_format = "pixels"
+            c = teacher_cfg(
+                tmp,
+                stub.base_url,
+                grounder="vlm",
+                teacher_concurrency=1,
+                grounder_box_format="pixels",
+            )
             try:
                 row = Day.run(c, 1)
             except Exception as e:

@@ -191,7 +191,7 @@ def test_a_device_torch_sees_is_taken(tmp_path: Path, monkeypatch) -> None:
     from vlmvac.config import RunConfig
     from vlmvac.pipeline.backends import local_problems
 
-    cfg = RunConfig(storage=tmp_path, student="yolov8n", device="cuda")
+    cfg = RunConfig.from_options(storage=tmp_path, student="yolov8n", device="cuda")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert local_problems(cfg) == []
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)

@@ -3,21 +3,17 @@ field's ceiling or the pool's int64 columns, endpoints that are not http(s) and 
 
 from __future__ import annotations
 
-from dataclasses import fields
-
 import pytest
 
-from vlmvac.config import (
-    INT64_MAX,
-    MAX_ERROR_SCALE,
-    ConfigError,
-    RunConfig,
-    default_storage,
-    url_problem,
-)
+from vlmvac.config import INT64_MAX, ConfigError, RunConfig, default_storage, run_options
+from vlmvac.endpoints import url_problem
+from vlmvac.settings import MAX_ERROR_SCALE
 
-FLOATS = [f.name for f in fields(RunConfig) if "float" in str(f.type)]
-NUMBERS = [f for f in fields(RunConfig) if "float" in str(f.type) or "int" in str(f.type)]
+OPTIONS = {name: f for name, (_, f) in run_options().items()}  # grouped settings included
+FLOATS = [name for name, f in OPTIONS.items() if "float" in str(f.type)]
+NUMBERS = [
+    (name, f) for name, f in OPTIONS.items() if "float" in str(f.type) or "int" in str(f.type)
+]
 
 
 def test_every_float_field_is_covered() -> None:
@@ -28,30 +24,32 @@ def test_every_float_field_is_covered() -> None:
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), float("-inf")])
 def test_no_float_field_takes_nan_or_inf(name: str, value: float, tmp_path) -> None:
     with pytest.raises(ConfigError, match="finite") as e:
-        RunConfig(storage=tmp_path, **{name: value})
+        RunConfig.from_options(storage=tmp_path, **{name: value})
     assert e.value.field == name
 
 
 def test_every_numeric_field_has_both_bounds() -> None:
-    assert len(NUMBERS) > 20 and "teacher_error_scale" in {f.name for f in NUMBERS}
-    for f in NUMBERS:
+    assert len(NUMBERS) > 20 and "teacher_error_scale" in dict(NUMBERS)
+    for name, f in NUMBERS:
         low = f.metadata.get("ge", f.metadata.get("gt"))
-        assert low is not None and "le" in f.metadata, f.name
-        assert low < f.metadata["le"] <= INT64_MAX, f.name
-        assert f.default is None or low <= f.default <= f.metadata["le"], f.name
+        assert low is not None and "le" in f.metadata, name
+        assert low < f.metadata["le"] <= INT64_MAX, name
+        assert f.default is None or low <= f.default <= f.metadata["le"], name
 
 
-@pytest.mark.parametrize("f", NUMBERS, ids=[f.name for f in NUMBERS])
-def test_every_numeric_field_refuses_past_its_ceiling_and_below_its_floor(f, tmp_path) -> None:
+@pytest.mark.parametrize(("name", "f"), NUMBERS, ids=[name for name, _ in NUMBERS])
+def test_every_numeric_field_refuses_past_its_ceiling_and_below_its_floor(
+    name, f, tmp_path
+) -> None:
     kind = float if "float" in str(f.type) else int
     low = f.metadata.get("ge", f.metadata.get("gt"))
     past = [kind(f.metadata["le"]) + kind(1), 1e308 if kind is float else INT64_MAX]
     below = [kind(low) - kind(1)] + ([kind(low)] if "gt" in f.metadata else [])
     for value in past[: 1 if f.metadata["le"] == INT64_MAX else 2] + below:
         with pytest.raises(ConfigError) as e:
-            RunConfig(storage=tmp_path, **{f.name: value})
-        assert e.value.field == f.name and "must" in str(e.value), value
-    RunConfig(storage=tmp_path, **{f.name: kind(f.metadata["le"])})  # the ceiling itself is taken
+            RunConfig.from_options(storage=tmp_path, **{name: value})
+        assert e.value.field == name and "must" in str(e.value), value
+    RunConfig.from_options(storage=tmp_path, **{name: kind(f.metadata["le"])})  # the ceiling
 
 
 def test_the_error_scale_ceiling_keeps_every_rate_a_probability() -> None:
@@ -63,7 +61,7 @@ def test_the_error_scale_ceiling_keeps_every_rate_a_probability() -> None:
     # the ceiling is the default profile's largest rate's reciprocal, rounded down
     assert int(1 / max(getattr(make_profile("default"), k) for k in rates())) == MAX_ERROR_SCALE
     with pytest.raises(ConfigError, match="<= 3"):
-        RunConfig(teacher_error_scale=1e6)
+        RunConfig.from_options(teacher_error_scale=1e6)
 
 
 @pytest.mark.parametrize("seed", [INT64_MAX + 1, 99999999999999999999999])
@@ -79,13 +77,15 @@ def test_a_seed_past_int64_is_refused(seed: int, tmp_path) -> None:
 )
 def test_a_teacher_base_url_must_be_http(url: str, tmp_path) -> None:
     with pytest.raises(ConfigError) as e:
-        RunConfig(storage=tmp_path, teacher_base_url=url)
+        RunConfig.from_options(storage=tmp_path, teacher_base_url=url)
     assert e.value.field == "teacher_base_url" and "http" in str(e.value)
 
 
 def test_a_user_or_password_in_the_base_url_is_refused_unseen(tmp_path) -> None:
     with pytest.raises(ConfigError, match="OPENAI_API_KEY") as e:
-        RunConfig(storage=tmp_path, teacher_base_url="https://u:sk-secret99@api.example.com/v1")
+        RunConfig.from_options(
+            storage=tmp_path, teacher_base_url="https://u:sk-secret99@api.example.com/v1"
+        )
     assert e.value.field == "teacher_base_url" and "secret99" not in str(e.value)
     assert "user or password" not in url_problem("http://h:1/v1?from=a@b")
     assert url_problem("http://h/x//a@b") == ""
@@ -102,7 +102,7 @@ def test_a_user_or_password_in_the_base_url_is_refused_unseen(tmp_path) -> None:
 )
 def test_a_query_or_fragment_in_the_base_url_is_refused_unseen(url: str, tmp_path) -> None:
     with pytest.raises(ConfigError, match="query or fragment") as e:
-        RunConfig(storage=tmp_path, teacher_base_url=url)
+        RunConfig.from_options(storage=tmp_path, teacher_base_url=url)
     assert e.value.field == "teacher_base_url" and "Hh7Jd2" not in str(e.value)
     assert "OPENAI_API_KEY" in str(e.value) and url.split("?")[0].split("#")[0] in str(e.value)
 
@@ -115,10 +115,11 @@ def test_http_urls_are_taken(url: str) -> None:
 @pytest.mark.parametrize("name", ["My_Key", "openai key", "a/b", "key\x1b[2J"])
 def test_a_secret_block_name_prefect_refuses_is_refused(name: str, tmp_path) -> None:
     with pytest.raises(ConfigError, match="lowercase") as e:
-        RunConfig(storage=tmp_path, teacher_api_key_secret=name)
+        RunConfig.from_options(storage=tmp_path, teacher_api_key_secret=name)
     assert e.value.field == "teacher_api_key_secret" and "\x1b" not in str(e.value)
     for ok in ("openai-key-2", ""):  # "": no Secret block, as unset
-        assert RunConfig(storage=tmp_path, teacher_api_key_secret=ok).teacher_api_key_secret == ok
+        cfg = RunConfig.from_options(storage=tmp_path, teacher_api_key_secret=ok)
+        assert cfg.endpoint.api_key_secret == ok
 
 
 def test_an_empty_storage_variable_means_the_default(monkeypatch) -> None:
@@ -129,5 +130,5 @@ def test_an_empty_storage_variable_means_the_default(monkeypatch) -> None:
 @pytest.mark.parametrize("box_format", ["qwen2.5", "Gemini", "pixel", ""])
 def test_an_unknown_grounder_box_format_is_refused_naming_the_formats(box_format, tmp_path) -> None:
     with pytest.raises(ConfigError, match="qwen2.5-vl, gemini, florence-2, gpt-4o") as e:
-        RunConfig(storage=tmp_path, grounder_box_format=box_format)
+        RunConfig.from_options(storage=tmp_path, grounder_box_format=box_format)
     assert e.value.field == "grounder_box_format"

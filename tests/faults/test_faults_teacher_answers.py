@@ -282,7 +282,7 @@ def test_a_day_of_ambiguous_box_answers_finishes_with_them_ungrounded(
         cfg = teacher_cfg(
             tmp_path, stub.base_url, grounder="vlm", run_id="ambiguous", teacher_model="llava:13b"
         )
-        assert cfg.grounder_box_format == "auto"
+        assert cfg.grounding.box_format == "auto"
         row = Day.run(cfg, 1)
     assert day_done(cfg, 1) and row["failed"] == 0
     exp = Pool(cfg.storage).read("experiences").to_pylist()

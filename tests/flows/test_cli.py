@@ -1,10 +1,9 @@
 import json
-from dataclasses import fields
 
 import pytest
 
 from flows.cli import build_parser, main
-from vlmvac.config import RunConfig
+from vlmvac.config import run_options
 from vlmvac.pool import Pool
 
 
@@ -51,7 +50,7 @@ def test_every_config_field_is_an_option_of_day(capsys):
     with pytest.raises(SystemExit):
         main(["day", "--help"])
     out = capsys.readouterr().out
-    for name in {f.name for f in fields(RunConfig)} - {"days"}:
+    for name in set(run_options()) - {"days"}:
         assert f"--{name.replace('_', '-')} " in out, name
     assert "--audit-fraction" in out and "--holdout-frames" in out and "--run-id" in out
 

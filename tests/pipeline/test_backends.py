@@ -1,11 +1,9 @@
 """The registries: each backend by name from a RunConfig, and every bad name or range refused."""
 
-from dataclasses import fields
-
 import pytest
 from openai_stub import OpenAIStub, Reply
 
-from vlmvac.config import ConfigError, RunConfig
+from vlmvac.config import ConfigError, RunConfig, run_options
 from vlmvac.embed import make_embedder
 from vlmvac.pipeline.backends import (
     REGISTRIES,
@@ -25,7 +23,7 @@ from vlmvac.teacher import CachedTeacher, OpenAIVLM, SimulatedGrounder, Simulate
 
 @pytest.mark.slow
 def test_backends_are_built_from_the_config(tmp_path):
-    cfg = RunConfig(storage=tmp_path, seed=3, teacher_error_rate=0.1, embedder="tfidf")
+    cfg = RunConfig.from_options(storage=tmp_path, seed=3, teacher_error_rate=0.1, embedder="tfidf")
     b = build_backends(cfg)
     assert isinstance(b.teacher, SimulatedVLM) and (b.teacher.seed, b.teacher.error_rate) == (
         3,
@@ -44,7 +42,7 @@ def test_backends_are_built_from_the_config(tmp_path):
 def test_openai_teacher_sits_behind_the_reply_cache(tmp_path):
     frame = make_frames(0, "gray carpet", 1, 64)[0]
     with OpenAIStub([Reply("nails, avoid, 2, wooden floor")]) as stub:
-        cfg = RunConfig(
+        cfg = RunConfig.from_options(
             storage=tmp_path,
             teacher="openai",
             teacher_base_url=stub.base_url,
@@ -60,7 +58,7 @@ def test_openai_teacher_sits_behind_the_reply_cache(tmp_path):
 
 
 def test_every_registry_checks_a_config_field():
-    assert set(REGISTRIES) <= {f.name for f in fields(RunConfig)}
+    assert set(REGISTRIES) <= set(run_options())
     cfg = check(RunConfig(method="vision-replay", grounder="owlv2", student="yolov8n", seed=2))
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
 
@@ -89,7 +87,7 @@ def test_every_registry_checks_a_config_field():
 )
 def test_a_bad_name_or_range_is_refused_in_one_line_naming_the_valid_values(field, value, says):
     with pytest.raises(ConfigError) as e:
-        check(RunConfig(**{field: value}))
+        check(RunConfig.from_options(**{field: value}))
     assert e.value.field == field and says in str(e.value) and "\n" not in str(e.value)
 
 
@@ -115,7 +113,7 @@ def test_validate_checks_a_complete_config_and_resolve_completes_it():
 
 def test_the_builtin_student_refuses_cuda_and_says_so():
     with pytest.raises(ConfigError, match="runs on the CPU") as e:
-        check(RunConfig(device="cuda"))
+        check(RunConfig.from_options(device="cuda"))
     assert e.value.field == "device"
 
 

@@ -239,9 +239,9 @@ def test_gate_sends_most_frames_of_an_unseen_floor_to_the_teacher(tmp_path, gray
 def test_protocol_names_are_checked_when_the_config_is_made():
     for bad in ({"ood_gate": "sometimes"}, {"base": "coco"}, {"device": "tpu"}):
         with pytest.raises(ValueError, match="choose from"):
-            RunConfig(**bad)
+            RunConfig.from_options(**bad)
     with pytest.raises(ValueError, match="runs on the CPU"):
-        check(RunConfig(device="cuda"))
+        check(RunConfig.from_options(device="cuda"))
 
 
 def test_a_base_is_the_same_from_its_seed_whatever_the_global_rng():

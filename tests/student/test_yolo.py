@@ -351,7 +351,7 @@ def test_import_vlmvac_makes_torchvision_importable_for_everyone() -> None:
 
 
 def test_the_recipe_names_are_the_configs() -> None:
-    from vlmvac.config import YOLO_RECIPES
+    from vlmvac.settings import YOLO_RECIPES
     from vlmvac.student.yolo_recipe import RECIPES
 
     assert tuple(RECIPES) == YOLO_RECIPES

@@ -11,7 +11,7 @@ import pytest
 from openai_stub import OpenAIStub, Reply, is_ground_request, request_image, request_text
 from teacher_kit import KEY, vlm_grounder
 
-from vlmvac.config import GROUNDER_BOX_FORMATS
+from vlmvac.settings import GROUNDER_BOX_FORMATS
 from vlmvac.teacher import (
     BOX_FORMATS,
     AmbiguousBoxFormat,

@@ -10,9 +10,10 @@ import pytest
 from openai_stub import OpenAIStub, Reply, request_image
 from teacher_kit import KEY
 
-from vlmvac.config import GROUNDER_BOX_FORMATS, RunConfig
+from vlmvac.config import RunConfig
 from vlmvac.pipeline.backends import GROUNDERS, build_backends, check, default_grounder, truth_only
 from vlmvac.pool import Pool
+from vlmvac.settings import GROUNDER_BOX_FORMATS
 from vlmvac.teacher import (
     CachedTeacher,
     VLMGrounder,
@@ -24,7 +25,9 @@ from vlmvac.teacher import (
 def test_the_default_grounder_follows_the_teacher(tmp_path) -> None:
     assert default_grounder("openai") == "vlm" and default_grounder("simulated") == "simulated"
     cfg = check(
-        RunConfig(storage=tmp_path, teacher="openai", teacher_base_url="http://127.0.0.1:9/v1")
+        RunConfig.from_options(
+            storage=tmp_path, teacher="openai", teacher_base_url="http://127.0.0.1:9/v1"
+        )
     )
     assert cfg.grounder == "vlm" and cfg.to_dict()["grounder"] == "vlm"
     assert check(RunConfig(storage=tmp_path)).grounder == "simulated"
@@ -35,7 +38,9 @@ def test_the_default_grounder_follows_the_teacher(tmp_path) -> None:
 
 def test_truth_only_backends_say_so_themselves(tmp_path) -> None:
     assert truth_only(RunConfig(storage=tmp_path)) == ["teacher", "grounder"]
-    real = RunConfig(storage=tmp_path, teacher="openai", teacher_base_url="http://x/v1")
+    real = RunConfig.from_options(
+        storage=tmp_path, teacher="openai", teacher_base_url="http://x/v1"
+    )
     assert truth_only(real) == []
 
 
@@ -43,7 +48,7 @@ def test_the_vlm_grounder_is_built_like_the_teacher(tmp_path) -> None:
     def throttle():
         return contextmanager(lambda: (yield))()
 
-    cfg = RunConfig(
+    cfg = RunConfig.from_options(
         storage=tmp_path,
         teacher="openai",
         teacher_model="llava:13b",
@@ -56,12 +61,12 @@ def test_the_vlm_grounder_is_built_like_the_teacher(tmp_path) -> None:
     g = b.grounder
     assert isinstance(g, VLMGrounder) and g.throttle is throttle
     assert g.box_format == "qwen2.5-vl" and cfg.run_id in g.run
-    assert (g.vlm.model, g.vlm.base_url, g.vlm.timeout_s) == ("llava:13b", cfg.teacher_base_url, 7)
+    assert (g.vlm.model, g.vlm.base_url, g.vlm.timeout_s) == ("llava:13b", cfg.endpoint.base_url, 7)
     assert g.vlm._secret == "sk-from-a-secret-123456"
     assert isinstance(b.teacher, CachedTeacher) and g.cache.root == b.teacher.cache.root
     assert "sk-from" not in repr(g)
     assert isinstance(GROUNDERS["vlm"](cfg), VLMGrounder)
-    assert RunConfig(storage=tmp_path).grounder_box_format == "auto"
+    assert RunConfig(storage=tmp_path).grounding.box_format == "auto"
 
 
 @pytest.mark.parametrize("box_format", GROUNDER_BOX_FORMATS)
@@ -72,8 +77,8 @@ def test_the_box_format_is_an_option_stored_with_the_run(tmp_path, box_format: s
     argv = ["backfill", "--storage", str(tmp_path / "s"), "--grounder-box-format", box_format]
     args = build_parser().parse_args(argv)
     checked_config(args)
-    assert args.config.grounder_box_format == box_format
-    assert RunConfig.from_dict(args.config.to_dict()).grounder_box_format == box_format
+    assert args.config.grounding.box_format == box_format
+    assert RunConfig.from_dict(args.config.to_dict()).grounding.box_format == box_format
 
 
 # ------------------------------------------------------------------ a day of real frames

@@ -41,7 +41,7 @@ def test_tiny_owl_model_grounds_boxes_in_the_right_format(tmp_path, kind: str) -
     assert len(boxes) == (12 if kind == "owlv2" else 16)
     assert g.ground(f, "NONE", 2)[0].shape == (0, 4)
     assert len(OwlViTGrounder(path, box_threshold=1.01).ground(f, "nails", 2)[0]) == 0
-    grounder = GROUNDERS[kind](RunConfig(grounder=kind, grounder_model=str(path)))
+    grounder = GROUNDERS[kind](RunConfig.from_options(grounder=kind, grounder_model=str(path)))
     # a random tiny model scores its proposals near 0: threshold 0 keeps them
     res = query_frames([f], SimulatedVLM(error_rate=0.0), grounder, threshold=0.0)
     assert res[0].status == "ok" and 1 <= len(res[0].label.boxes) <= 2

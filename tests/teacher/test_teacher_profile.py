@@ -84,18 +84,18 @@ def test_the_profiles_and_their_knobs() -> None:
 
 def test_runs_use_the_default_profile_and_the_oracle_is_an_option(tmp_path) -> None:
     cfg = RunConfig(storage=tmp_path, embedder="tfidf")
-    assert (cfg.teacher_profile, cfg.teacher_error_scale) == ("default", 1.0)
+    assert (cfg.simulated.profile, cfg.simulated.error_scale) == ("default", 1.0)
     vlm, grounder = TEACHERS["simulated"](cfg), GROUNDERS["simulated"](cfg)
     assert vlm.profile == make_profile() and grounder.profile == make_profile()
-    cfg = RunConfig(storage=tmp_path, teacher_profile="oracle", embedder="tfidf")
+    cfg = RunConfig.from_options(storage=tmp_path, teacher_profile="oracle", embedder="tfidf")
     assert TEACHERS["simulated"](cfg).profile.is_oracle
     assert TEACHERS["simulated"](cfg).model == "simulated-vlm"
-    half = RunConfig(storage=tmp_path, teacher_error_scale=0.5, embedder="tfidf")
+    half = RunConfig.from_options(storage=tmp_path, teacher_error_scale=0.5, embedder="tfidf")
     assert TEACHERS["simulated"](half).profile == make_profile("default", 0.5)
     with pytest.raises(ConfigError, match="choose from default, paper, oracle"):
-        RunConfig(storage=tmp_path, teacher_profile="perfect")
+        RunConfig.from_options(storage=tmp_path, teacher_profile="perfect")
     with pytest.raises(ConfigError, match=">= 0.0"):
-        RunConfig(storage=tmp_path, teacher_error_scale=-0.5)
+        RunConfig.from_options(storage=tmp_path, teacher_error_scale=-0.5)
 
 
 def test_answers_are_deterministic_per_seed_and_frame() -> None:

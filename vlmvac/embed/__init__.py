@@ -196,10 +196,10 @@ class OpenAIEmbedder:
     def options(cfg: RunConfig) -> dict[str, Any]:
         """The run's model at the teacher's endpoint, cached under the storage root."""
         return {
-            "model": cfg.embedder_model,
-            "base_url": cfg.teacher_base_url,
+            "model": cfg.endpoint.embedder_model,
+            "base_url": cfg.endpoint.base_url,
             "cache_dir": str(cfg.storage / "embed_cache"),
-            "timeout_s": cfg.teacher_timeout_s,
+            "timeout_s": cfg.endpoint.timeout_s,
         }
 
     def __repr__(self) -> str:

@@ -66,7 +66,7 @@ def _openai_vlm(cfg: RunConfig, api_key: str | None = None) -> OpenAIVLM:
     """The run's OpenAI-compatible client: --teacher-model at --teacher-base-url, with the key."""
     key = {"api_key": api_key} if api_key else {}
     return OpenAIVLM(
-        cfg.teacher_model, cfg.teacher_base_url, timeout_s=cfg.teacher_timeout_s, **key
+        cfg.endpoint.model, cfg.endpoint.base_url, timeout_s=cfg.endpoint.timeout_s, **key
     )
 
 
@@ -85,25 +85,25 @@ def _vlm_grounder(
     vlm = _openai_vlm(cfg, api_key)
     cache = ReplyCache(cfg.storage / "teacher_cache")
     run = f"{cfg.storage}|{cfg.run_id}"  # the ambiguity warning, once per run
-    return VLMGrounder(vlm, cache, throttle, box_format=cfg.grounder_box_format, run=run)
+    return VLMGrounder(vlm, cache, throttle, box_format=cfg.grounding.box_format, run=run)
 
 
 @builds(OwlViTGrounder)
 def _owl_grounder(cfg: RunConfig, **_: Any) -> Grounder:
     """OWL-ViT or OWLv2 (the weights say which) from `grounder_model`, a local path."""
-    return OwlViTGrounder(model_path=cfg.grounder_model or DEFAULT_MODEL)
+    return OwlViTGrounder(model_path=cfg.grounding.model or DEFAULT_MODEL)
 
 
 def _sim_profile(cfg: RunConfig) -> tuple[str, float]:
     """The simulated teacher's error model: (profile, error scale)."""
-    return cfg.teacher_profile, cfg.teacher_error_scale
+    return cfg.simulated.profile, cfg.simulated.error_scale
 
 
 TEACHERS: Registry[Callable[..., Teacher]] = Registry(
     "teacher",
     simulated=builds(SimulatedVLM)(
         lambda cfg, api_key=None: SimulatedVLM(
-            cfg.seed, cfg.teacher_error_rate, cfg.world, *_sim_profile(cfg)
+            cfg.seed, cfg.simulated.error_rate, cfg.world, *_sim_profile(cfg)
         )
     ),
     openai=_openai_teacher,

@@ -99,7 +99,7 @@ def load_student(cfg: RunConfig, day: int, cls: type[Student] | None = None) -> 
     try:
         with local_copy(path) as local:
             student = (cls or STUDENTS[cfg.student]).load(
-                local, image_size=cfg.image_size, device=cfg.device
+                local, image_size=cfg.image_size, device=cfg.yolo.device
             )
     except Exception as e:  # torch's errors never name the file
         raise CheckpointError(

@@ -348,7 +348,7 @@ class BuiltinStudent(FamiliarDetector):
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
         """(field, why) when `cfg` asks what this student cannot do, else None."""
-        if cfg.device != "cpu":
+        if cfg.yolo.device != "cpu":
             return "device", "the built-in student runs on the CPU; --device cuda is for yolov8n"
         return None
 

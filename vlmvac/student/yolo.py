@@ -356,13 +356,16 @@ class YoloStudent(FamiliarDetector):
         else `base`, pretrained on the pretraining world (`vlmvac pretrain`), else the yaml."""
         weights = cfg.student_weights or base
         return cls(
-            weights=weights, image_size=cfg.image_size, device=cfg.device, recipe=cfg.yolo_recipe
+            weights=weights,
+            image_size=cfg.image_size,
+            device=cfg.yolo.device,
+            recipe=cfg.yolo.recipe,
         )
 
     def follow_run(self, cfg: RunConfig) -> None:
         """Train tonight by the run's recipe, whatever the loaded checkpoint was trained by."""
-        recipe_overrides(cfg.yolo_recipe, self.batch_size)
-        self.recipe = cfg.yolo_recipe
+        recipe_overrides(cfg.yolo.recipe, self.batch_size)
+        self.recipe = cfg.yolo.recipe
 
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
@@ -376,8 +379,8 @@ class YoloStudent(FamiliarDetector):
 
     @classmethod
     def local_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
-        """(field, why) when this machine has no `cfg.device` for torch, else None."""
-        if cfg.device == "cuda" and not torch.cuda.is_available():
+        """(field, why) when this machine has no `cfg.yolo.device` for torch, else None."""
+        if cfg.yolo.device == "cuda" and not torch.cuda.is_available():
             why = "torch sees no CUDA GPU on this machine (torch.cuda.is_available() is False)"
             return "device", f"{why}; use --device cpu"
         return None

@@ -86,8 +86,8 @@ class OwlViTGrounder:
     @classmethod
     def local_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
         """(field, why) when the run's weights are not on this machine, else None."""
-        why = weights_problem(cfg.grounder_model or DEFAULT_MODEL)
-        return ("grounder_model" if cfg.grounder_model else "grounder", why) if why else None
+        why = weights_problem(cfg.grounding.model or DEFAULT_MODEL)
+        return ("grounder_model" if cfg.grounding.model else "grounder", why) if why else None
 
     def __repr__(self) -> str:
         return f"OwlViTGrounder({self.model_path!r}, kind={self.kind!r}, device={self.device!r})"
