@@ -407,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(name).addFilter(no_traceback)
     try:
         return args.func(args)
-    except (LookupError, UsageError, StorageError) as e:  # a missing run or day
+    except (UsageError, StorageError) as e:  # bad input: a typo, a missing run or day
         print(f"vlmvac {args.command}: {escape_controls(str(e).strip(chr(39)))}", file=sys.stderr)
         return 2
     except Exception as e:

@@ -12,3 +12,7 @@ class ClearError(Exception):
 class UsageError(ValueError):
     """Bad input from the user (a run id that cannot be one, a day not run yet): the CLI says it
     in one line and exits 2, whichever command met it."""
+
+
+class NotFound(UsageError, LookupError):
+    """A run, a day or a buffer the user named is not in the storage: exit 2, as bad input."""

@@ -10,11 +10,13 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
+from vlmvac.errors import UsageError
+
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-class UnknownName(KeyError, ValueError):
+class UnknownName(UsageError, KeyError):
     """A name no entry of the registry has; the message names the valid ones."""
 
     def __str__(self) -> str:

@@ -176,3 +176,21 @@ def test_cluster_eval_prints_its_scores_and_stores_them(tmp_path, capsys):
     stored = Pool(tmp_path).read("cluster_eval").to_pylist()
     assert [r["feature"] for r in stored] == list(out["features"]) == ["colour"]
     assert stored[0]["purity"] == out["features"]["colour"]["purity"] and stored[0]["frames"] == 24
+
+
+def test_only_bad_input_exits_2_a_bug_s_key_error_is_a_traceback(tmp_path, capsys, monkeypatch):
+    from vlmvac.errors import NotFound
+
+    args = ["report", "--storage", str(tmp_path)]
+
+    def missing(_args):
+        raise NotFound("no run 'x' under here")
+
+    def bug(_args):
+        raise KeyError("teacher_profile")
+
+    monkeypatch.setattr("flows.cli.cmd_report", missing)
+    assert main(args) == 2 and "no run 'x'" in capsys.readouterr().err
+    monkeypatch.setattr("flows.cli.cmd_report", bug)
+    with pytest.raises(KeyError, match="teacher_profile"):
+        main(args)

@@ -6,6 +6,7 @@ import json
 import zipfile
 
 from vlmvac.config import RunConfig
+from vlmvac.errors import NotFound
 from vlmvac.pool import Pool
 from vlmvac.pool.rows import run_keys, run_row
 from vlmvac.storage import RemotePath, StoragePath
@@ -52,7 +53,7 @@ def run_config(storage: StoragePath | str, run_id: str) -> RunConfig:
     """The configuration a run was registered with (its storage root is the one given)."""
     rows = Pool(storage).read("runs", run_id=run_id).to_pylist()
     if not rows:
-        raise LookupError(f"no run {run_id!r} under {storage}")
+        raise NotFound(f"no run {run_id!r} under {storage}")
     return RunConfig.from_dict({**json.loads(rows[-1]["config_json"]), "storage": storage})
 
 

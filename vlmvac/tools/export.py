@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vlmvac.errors import NotFound
 from vlmvac.storage import StoragePath, space_checked, write_bytes
 from vlmvac.types import CLASS_NAMES, Label
 
@@ -141,7 +142,7 @@ def buffer_training_set(
     buf = pool.read("buffer", run_id=run_id, day=day).to_pylist()
     if not buf:
         days = pool.days(run_id, "buffer")
-        raise LookupError(
+        raise NotFound(
             f"no replay buffer for run {run_id!r} day {day} in {storage}; "
             + (f"buffer days of that run: {days}" if days else "that run has no buffer at all")
         )
@@ -167,7 +168,7 @@ def buffer_training_set(
         images.append(pool.images.get(r["image_sha"]))
         frame_ids.append(r["frame_id"])
     if missing:
-        raise LookupError(
+        raise NotFound(
             f"run {run_id!r} day {day}: {len(missing)} buffer frame(s) have no 'ok' experience "
             f"row, e.g. {missing[:3]}"
         )
