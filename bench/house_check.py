@@ -26,7 +26,7 @@ TINY = ["--days", "3", "--seeds", "0", "--frames-per-day", "40", "--image-size",
 TINY += ["--epochs", "2", "--pretrain-frames", "200", "--pretrain-epochs", "2", "--workers", "1"]
 TINY += ["--threads", "1", "--no-plots", "--buffer-size", "60", "--n-clusters", "5"]
 CLOCK = {"train_seconds", "energy_j", "wall_seconds", "stage_seconds", "created_at", "run_id"}
-CLOCK |= {"energy_source", "started_at", "finished_at", "updated_at", "seconds", "config_json"}
+CLOCK |= {"energy_source", "seconds", "config_json"}
 TABLES = ("daily_metrics", "experiences", "frames", "buffer", "holdout_metrics")
 
 
