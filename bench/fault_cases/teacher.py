@@ -36,7 +36,7 @@ def teacher_breaker(action, url: str | None = None, **kw) -> Callable[[Path], No
             )
             res = query_frames(frames(8), vlm, SimulatedGrounder(), concurrency=1, breaker=3)
         expect(all(r.status == "failed" for r in res), "a failure recorded as an answer")
-        expect(all("circuit breaker" in r.error for r in res[3:]), "the breaker never opened")
+        expect(all("circuit breaker" in r.error_text for r in res[3:]), "the breaker never opened")
 
     return case
 
@@ -155,7 +155,7 @@ def teacher_bounded(action, limit: float, says: str, **kw) -> Callable[[Path], N
 
     def case(tmp: Path) -> None:
         res, _, _ = _timed_batch(action, limit, **kw)
-        expect(any(says in r.error for r in res), f"no {says!r}: {res[0].error[:200]}")
+        expect(any(says in r.error_text for r in res), f"no {says!r}: {res[0].error_text[:200]}")
 
     return case
 
@@ -163,7 +163,10 @@ def teacher_bounded(action, limit: float, says: str, **kw) -> Callable[[Path], N
 def retry_after_an_hour(tmp: Path) -> None:
     res, asked, _ = _timed_batch(rate_limited(3600), 3)
     expect(asked <= 4, f"{asked} requests after a Retry-After of an hour")
-    expect(any("Retry-After" in r.error and "3600" in r.error for r in res), res[0].error[:200])
+    expect(
+        any("Retry-After" in r.error_text and "3600" in r.error_text for r in res),
+        res[0].error_text[:200],
+    )
 
 
 def retry_of_a_stopped_day(tmp: Path) -> None:

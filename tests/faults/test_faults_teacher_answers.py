@@ -50,7 +50,7 @@ def test_an_oversized_reply_is_recorded_as_parse_error_not_ok() -> None:
 
     frame = Frame("f1", np.zeros((8, 8, 3), np.uint8), 1)
     [res] = query_frames([frame], Chatty(), SimulatedGrounder(), concurrency=1)
-    assert res.status == "parse_error" and res.label is None and "limit" in res.error
+    assert res.status == "parse_error" and res.label is None and "limit" in res.error_text
     assert parse_answer("nail, avoid, 1, " + "wooden floor").floor == "wooden floor"  # still fine
 
 
@@ -210,7 +210,7 @@ def test_a_huge_raw_answer_is_capped_where_it_is_stored() -> None:
     from vlmvac.pool.rows import RAW_ANSWER_MAX, experience_row, run_keys
     from vlmvac.teacher.query import TeacherResult
 
-    res = TeacherResult("f1", "parse_error", "x" * 2_000_000, error="over the limit")
+    res = TeacherResult("f1", "parse_error", "x" * 2_000_000, error=AnswerParseError("over"))
     row = experience_row(run_keys("r", "replay", 0, 1), res, "ab" * 32, False, None)
     assert (
         len(row["raw_answer"]) <= RAW_ANSWER_MAX + 40 and "2000000 characters" in row["raw_answer"]
@@ -234,7 +234,7 @@ def _ambiguity_warnings(caplog) -> list[str]:
 def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path, caplog) -> None:
     from openai_stub import OpenAIStub, Reply
 
-    from vlmvac.teacher import OpenAIVLM, ReplyCache, VLMGrounder
+    from vlmvac.teacher import AmbiguousBoxFormat, OpenAIVLM, ReplyCache, VLMGrounder
 
     rng = np.random.default_rng(0)
     frames = [Frame(f"f{i}", rng.integers(0, 255, (96, 96, 3), np.uint8), 1) for i in range(3)]
@@ -250,10 +250,10 @@ def test_an_ambiguous_box_answer_is_no_box_and_told_once_per_run(tmp_path: Path,
         first, again = day("run-a"), day("run-a")  # two days of one run
         assert len(stub.ground_requests) == 3  # the second day's answers came from the cache
         for r in first + again:
-            assert (r.status, r.error_kind) == ("no_box", "AmbiguousBoxFormat"), r.error
+            assert r.status == "no_box" and isinstance(r.error, AmbiguousBoxFormat), r.error_text
             assert len(r.label.boxes) == 0 and r.label.item == "nails"  # the answer is kept
-            assert "ambiguous" in r.error and "pixels and 0-1000" in r.error
-            assert "--grounder-box-format" in r.error and AMBIGUOUS in r.error
+            assert "ambiguous" in r.error_text and "pixels and 0-1000" in r.error_text
+            assert "--grounder-box-format" in r.error_text and AMBIGUOUS in r.error_text
         [told] = _ambiguity_warnings(caplog)
         assert (
             "--grounder-box-format" in told

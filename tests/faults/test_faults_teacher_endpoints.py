@@ -16,15 +16,16 @@ from vlmvac.pool import (
 )
 from vlmvac.teacher import SimulatedGrounder
 from vlmvac.teacher.base import (
-    BREAKER_OPEN,
-    DAY_STOPPED,
-    GROUNDING,
+    BreakerOpen,
+    DayStopped,
+    GroundingFailed,
     TeacherError,
     TeacherRefused,
     TeacherReply,
     TeacherServerError,
     TeacherTimeout,
     TeacherWaitTooLong,
+    error_kind,
     unavailable,
 )
 from vlmvac.teacher.query import query_frames
@@ -188,23 +189,23 @@ def test_a_broken_endpoint_trips_the_breaker_and_never_looks_ok(
         )
         asked = len(stub.requests)
     assert [r.status for r in res] == ["failed"] * 8
-    assert all(re.search(says, r.error) for r in res[:3])
-    assert all("circuit breaker opened after 3" in r.error for r in res[3:])
+    assert all(re.search(says, r.error_text) for r in res[:3])
+    assert all("circuit breaker opened after 3" in r.error_text for r in res[3:])
     assert asked == (0 if action == "refused" else 3 * per_frame)
 
 
 @pytest.mark.parametrize(
     ("raises", "transient", "not_asked"),
     [
-        (TeacherTimeout("every attempt timed out"), True, BREAKER_OPEN),
-        (TeacherServerError("HTTP 503"), True, BREAKER_OPEN),
-        (TeacherWaitTooLong("Retry-After: 3600 s"), True, DAY_STOPPED),
-        (TeacherRefused("HTTP 401"), False, BREAKER_OPEN),
-        (RuntimeError("boom"), False, "RuntimeError"),
+        (TeacherTimeout("every attempt timed out"), True, BreakerOpen),
+        (TeacherServerError("HTTP 503"), True, BreakerOpen),
+        (TeacherWaitTooLong("Retry-After: 3600 s"), True, DayStopped),
+        (TeacherRefused("HTTP 401"), False, BreakerOpen),
+        (RuntimeError("boom"), False, RuntimeError),
     ],
 )
 def test_a_failure_carries_its_kind_and_whether_asking_later_may_help(
-    raises: Exception, transient: bool, not_asked: str
+    raises: Exception, transient: bool, not_asked: type[Exception]
 ) -> None:
     from vlmvac.teacher import TeacherUnavailable
 
@@ -216,9 +217,10 @@ def test_a_failure_carries_its_kind_and_whether_asking_later_may_help(
 
     res = query_frames(noise_frames(4), Failing(), SimulatedGrounder(), concurrency=1, breaker=2)
     kind = type(raises).__name__
-    assert (res[0].status, res[0].error_kind, res[0].transient) == ("failed", kind, transient)
-    assert res[0].error == f"{kind}: {raises}"  # the text users see
-    assert res[-1].error_kind == not_asked and res[-1].status == "failed"
+    assert (res[0].status, res[0].error, res[0].transient) == ("failed", raises, transient)
+    assert error_kind(res[0].error) == kind
+    assert res[0].error_text == f"{kind}: {raises}"  # the text users see
+    assert type(res[-1].error) is not_asked and res[-1].status == "failed"
     with pytest.raises(TeacherUnavailable) as e:
         unavailable(res, 0.5, "run-x day 1")
     again = "run it again later" if transient else "fix the teacher and run it again"
@@ -239,8 +241,9 @@ def test_a_grounding_failure_is_its_own_kind_and_keeps_its_cause() -> None:
             return TeacherReply("nails, avoid, 1, wooden floor", 0.0)
 
     [res] = query_frames(noise_frames(1), Teacher(), Grounder(), concurrency=1)
-    assert res.error == "grounding failed: TeacherTimeout: the grounder timed out"
-    assert (res.status, res.error_kind, res.transient) == ("failed", GROUNDING, True)
+    assert res.error_text == "grounding failed: TeacherTimeout: the grounder timed out"
+    assert (res.status, type(res.error), res.transient) == ("failed", GroundingFailed, True)
+    assert error_kind(res.error) == "grounding"
     assert unavailable([res], 1, "run-x day 1") is None  # one failure is not over the limit of 1
 
 

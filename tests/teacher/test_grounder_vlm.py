@@ -313,8 +313,8 @@ def test_query_frames_records_no_box_and_never_invents_one() -> None:
     assert res[0].label.boxes.tolist() == PIXEL
     for r in res[1:4]:
         assert r.label.item == "nails" or r.label.item == "nail"
-        assert len(r.label.boxes) == 0 and "no usable box" in r.error
-    assert "not sure" in res[2].error
+        assert len(r.label.boxes) == 0 and "no usable box" in r.error_text
+    assert "not sure" in res[2].error_text
     assert res[4].label.boxes.tolist() == [[0, 0, W, H]]  # suck: the whole frame
 
 

@@ -392,13 +392,13 @@ def test_query_frames_records_garbage_and_failures_without_raising() -> None:
     frames = world_frames(3)
     res = query_frames(frames, Garbage(), SimulatedGrounder(), concurrency=2)
     assert [r.status for r in res] == ["parse_error", "failed", "parse_error"]
-    assert res[0].raw == "lorem ipsum dolor" and "4 comma-separated" in res[0].error
-    assert "RuntimeError: boom" in res[1].error and res[0].prompt_tokens == 5
+    assert res[0].raw == "lorem ipsum dolor" and "4 comma-separated" in res[0].error_text
+    assert "RuntimeError: boom" in res[1].error_text and res[0].prompt_tokens == 5
     teacher = CountingTeacher(fail_ids=(frames[0].frame_id,))
     nails = [make_frame(7, "nails", 2), *frames[:1]]
     res = query_frames(nails, teacher, BrokenGrounder())
-    assert res[0].status == "failed" and "grounding failed" in res[0].error
-    assert res[1].status == "failed" and "TeacherFailed" in res[1].error
+    assert res[0].status == "failed" and "grounding failed" in res[0].error_text
+    assert res[1].status == "failed" and "TeacherFailed" in res[1].error_text
     assert summarize(res)["failed"] == 2
 
 
@@ -416,5 +416,5 @@ def test_a_results_status_is_a_type_that_knows_what_was_asked():
     assert {s for s in Status if s.asked} == {Status.OK, Status.PARSE_ERROR, Status.NO_BOX}
     with pytest.raises(ValueError):
         TeacherResult("f", "okay")
-    failed = TeacherResult("f", Status.OK).failed_with(TimeoutError(), "late")
-    assert failed.status is Status.FAILED and failed.error_kind == "TimeoutError"
+    failed = TeacherResult("f", Status.OK).failed_with(TimeoutError("late"))
+    assert failed.status is Status.FAILED and failed.error_text == "TimeoutError: late"

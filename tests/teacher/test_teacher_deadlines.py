@@ -138,8 +138,8 @@ def test_a_retry_after_past_the_bound_stops_the_whole_batch_at_once() -> None:
         asked = len(stub.requests)
     assert asked <= 4 and took < 3
     assert all(r.status == "failed" for r in res)
-    assert any("TeacherWaitTooLong" in r.error for r in res)
-    assert all("not asked: the day stopped asking" in r.error for r in res[4:])
+    assert any("TeacherWaitTooLong" in r.error_text for r in res)
+    assert all("not asked: the day stopped asking" in r.error_text for r in res[4:])
 
 
 @pytest.mark.slow
@@ -151,7 +151,7 @@ def test_500_forever_trips_the_breaker_and_waits_stop_when_it_opens() -> None:
         )
         asked = len(stub.requests)
     assert asked == 5 * 5  # five frames of five tries each, then the breaker opens
-    assert all("circuit breaker opened after 5" in r.error for r in res[5:])
+    assert all("circuit breaker opened after 5" in r.error_text for r in res[5:])
     assert took < 5
 
 
@@ -160,7 +160,7 @@ def test_429_forever_counts_towards_the_breaker() -> None:
         vlm = _vlm(stub, max_retries=1)
         res = query_frames(_frames(10), vlm, SimulatedGrounder(), concurrency=1, breaker=3)
         asked = len(stub.requests)
-    assert asked == 3 * 2 and all("circuit breaker opened after 3" in r.error for r in res[3:])
+    assert asked == 3 * 2 and all("circuit breaker opened after 3" in r.error_text for r in res[3:])
 
 
 def test_a_breaker_ends_the_backoff_waits_of_requests_in_flight() -> None:
@@ -171,7 +171,7 @@ def test_a_breaker_ends_the_backoff_waits_of_requests_in_flight() -> None:
             query_frames, _frames(3), vlm, SimulatedGrounder(), concurrency=3, breaker=1
         )
     assert took < 3
-    kinds = sorted(r.error.split(":")[0] for r in res)
+    kinds = sorted(r.error_text.split(":")[0] for r in res)
     assert kinds == ["TeacherRefused", "TeacherStopped", "TeacherStopped"]
 
 

@@ -154,7 +154,7 @@ def test_budget_defers_and_failures_are_recorded() -> None:
         res = query_frames(frames(5), vlm(stub), SimulatedGrounder(), max_queries=2, concurrency=1)
     assert len(stub.requests) == 2
     assert [r.status for r in res] == ["ok", "failed", "deferred", "deferred", "deferred"]
-    assert "TeacherRefused" in res[1].error and "401" in res[1].error
+    assert "TeacherRefused" in res[1].error_text and "401" in res[1].error_text
 
 
 def test_cache_second_run_sends_no_requests_and_tokens_add_up(tmp_path) -> None:
@@ -196,7 +196,7 @@ def test_api_key_never_leaks(caplog, monkeypatch) -> None:
             teacher.ask(frames(1)[0])
         res = query_frames(frames(1), teacher, SimulatedGrounder())
     assert stub.requests[0].headers["authorization"].endswith(KEY)  # it was really sent
-    seen += [str(info.value), repr(info.value), repr(teacher), caplog.text, res[0].error]
+    seen += [str(info.value), repr(info.value), repr(teacher), caplog.text, res[0].error_text]
     seen.append(repr(info.value.__context__) + repr(info.value.__cause__))
     assert "[REDACTED]" in str(info.value)
     for text in seen:

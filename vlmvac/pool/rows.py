@@ -81,7 +81,7 @@ def experience_row(
         "image_sha": sha,
         "status": result.status,
         "raw_answer": capped(result.raw),
-        "error": result.error,
+        "error": result.error_text,
         "item": lab.item if lab else None,
         "action": lab.action if lab else None,
         "count": int(lab.count) if lab else None,

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 from vlmvac.teacher.base import (
     AmbiguousBoxFormat,
+    BreakerOpen,
+    DayStopped,
     Grounder,
     GrounderError,
+    GroundingFailed,
     NoBox,
+    OverBudget,
     Teacher,
     TeacherBadReply,
     TeacherBadRequest,
@@ -21,6 +25,7 @@ from vlmvac.teacher.base import (
     TeacherUnavailable,
     TeacherUnreachable,
     TeacherWaitTooLong,
+    error_kind,
 )
 from vlmvac.teacher.boxes import BOX_FORMATS, parse_boxes
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache, cache_key
@@ -42,11 +47,15 @@ __all__ = [
     "DEFAULT_MODEL",
     "AmbiguousBoxFormat",
     "AnswerParseError",
+    "BreakerOpen",
     "CachedTeacher",
+    "DayStopped",
     "Grounder",
     "GrounderError",
+    "GroundingFailed",
     "NoBox",
     "OpenAIVLM",
+    "OverBudget",
     "OwlViTGrounder",
     "ParsedAnswer",
     "ReplyCache",
@@ -72,6 +81,7 @@ __all__ = [
     "VLMGrounder",
     "cache_key",
     "canonical_item",
+    "error_kind",
     "parse_answer",
     "parse_boxes",
     "query_frames",

@@ -10,6 +10,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from vlmvac.errors import ClearError
+from vlmvac.teacher.parse import AnswerParseError
 from vlmvac.types import Frame, Label
 
 
@@ -82,6 +83,24 @@ class TeacherUnavailable(TeacherError):
         self.transient = transient
 
 
+class BreakerOpen(TeacherError):
+    """Not asked: the circuit breaker had opened after consecutive endpoint failures."""
+
+    kind = "breaker_open"
+
+
+class DayStopped(TeacherError):
+    """Not asked: a `STOP_ERRORS` failure had stopped the day asking."""
+
+    kind = "day_stopped"
+
+
+class OverBudget(TeacherError):
+    """Not asked: over the day's query budget, so deferred to the next day."""
+
+    kind = "over_budget"
+
+
 # Failures that say the endpoint, not the frame, is broken: they count towards the breaker.
 ENDPOINT_ERRORS = (
     TeacherRefused,
@@ -95,15 +114,8 @@ ENDPOINT_ERRORS = (
 STOP_ERRORS = (TeacherWaitTooLong,)
 # Failures that may pass when the day is asked again later (not a bad key or a dead URL).
 TRANSIENT_ERRORS = (TeacherStopped, TeacherTimeout, TeacherRateLimited, TeacherServerError)
-
-# `TeacherResult.error_kind` of a frame the day did not ask: the breaker had opened, or a
-# `STOP_ERRORS` failure had stopped the day. Either may pass when the day is asked again.
-BREAKER_OPEN = "breaker_open"
-DAY_STOPPED = "day_stopped"
-# ... of a frame over the day's query budget (deferred to the next day), and of an answer whose
-# grounding failed (its `transient` says whether the grounder's failure may pass).
-OVER_BUDGET = "over_budget"
-GROUNDING = "grounding"
+# Frames the day did not ask, for a reason that may pass when it is asked again.
+NOT_ASKED = (BreakerOpen, DayStopped, OverBudget)
 
 
 class Status(str, Enum):
@@ -128,34 +140,59 @@ class Status(str, Enum):
 class TeacherResult:
     """What asking the teacher about one frame gave: a label, or why there is none.
 
-    `error` is the text users see; `error_kind` says what failed (the exception's class name,
-    or one of BREAKER_OPEN, DAY_STOPPED, OVER_BUDGET, GROUNDING) and `transient` whether asking
-    again later may help.
+    `error`: what the teacher raised (a `TeacherError`, or whatever a broken teacher raised), an
+    `AnswerParseError`, a `NoBox`, a `GroundingFailed`, or why the frame was not asked (one of
+    `NOT_ASKED`); None when nothing went wrong. `error_text` is what users see of it.
     """
 
     frame_id: str
     status: Status  # a plain string is taken as its Status
     raw: str = ""
     label: Label | None = None
-    error: str = ""
+    error: Exception | None = None
     latency_s: float = 0.0
     prompt_tokens: int = 0
     completion_tokens: int = 0
     cached: bool = False
     model: str = ""
     prompt_version: str = ""
-    error_kind: str = ""
-    transient: bool = False
 
     def __post_init__(self) -> None:
         self.status = Status(self.status)
+        if self.error is not None and not isinstance(self.error, Exception):
+            raise TypeError(f"error must be an exception or None, got {self.error!r}")
 
-    def failed_with(self, e: BaseException, error: str, kind: str = "") -> TeacherResult:
-        """This result marked failed by `e` (`kind`: its class name unless given)."""
-        self.status, self.error = Status.FAILED, error
-        self.error_kind = kind or type(e).__name__
-        self.transient = isinstance(e, TRANSIENT_ERRORS)
+    def failed_with(self, e: Exception) -> TeacherResult:
+        """This result marked failed by `e`."""
+        self.status, self.error = Status.FAILED, e
         return self
+
+    @property
+    def error_text(self) -> str:
+        """The text users see of `error` ("" when none): what asking raised after its class
+        name; the answer's own errors and the reasons for not asking as they are."""
+        e = self.error
+        if e is None:
+            return ""
+        if isinstance(e, (AnswerParseError, NoBox, GroundingFailed, *NOT_ASKED)):
+            return str(e)
+        return f"{type(e).__name__}: {e}"
+
+    @property
+    def transient(self) -> bool:
+        """Whether asking again later may help."""
+        e = self.error
+        if isinstance(e, GroundingFailed):
+            return e.transient
+        return isinstance(e, (*TRANSIENT_ERRORS, *NOT_ASKED))
+
+
+def error_kind(e: Exception) -> str:
+    """What failed, in a word: the class name of `e`, or the `kind` of a `NOT_ASKED` or a
+    `GroundingFailed` ("breaker_open", "day_stopped", "over_budget", "grounding")."""
+    if isinstance(e, (GroundingFailed, *NOT_ASKED)):
+        return e.kind
+    return type(e).__name__
 
 
 def unavailable(results: Sequence[TeacherResult], limit: float, what: str) -> None:
@@ -169,14 +206,13 @@ def unavailable(results: Sequence[TeacherResult], limit: float, what: str) -> No
     failed = [r for r in results if r.status is Status.FAILED]
     asked = sum(r.status is not Status.DEFERRED for r in results)
     over = len(failed) > (limit * asked if limit < 1 else limit)
-    stops = {e.__name__ for e in STOP_ERRORS}
-    waits = any(r.error_kind in stops for r in failed)
-    tripped = any(r.error_kind == BREAKER_OPEN for r in failed)
+    waits = any(isinstance(r.error, STOP_ERRORS) for r in failed)
+    tripped = any(isinstance(r.error, BreakerOpen) for r in failed)
     if not failed or not (over or tripped or waits):
         return
-    not_causes = (BREAKER_OPEN, DAY_STOPPED, TeacherStopped.__name__)
-    firsts = [r for r in failed if r.error_kind not in not_causes] or failed[:1]
-    why = next((r for r in firsts if r.error_kind in stops), firsts[0]).error
+    not_causes = (BreakerOpen, DayStopped, TeacherStopped)
+    firsts = [r for r in failed if not isinstance(r.error, not_causes)] or failed[:1]
+    why = next((r for r in firsts if isinstance(r.error, STOP_ERRORS)), firsts[0]).error_text
     if waits:
         stop = "the endpoint asked to wait past the bound"
     else:
@@ -199,6 +235,16 @@ class GrounderError(Exception):
 
 class NoBox(GrounderError):
     """The grounder ran but found no usable box for the item; the message says what it saw."""
+
+
+class GroundingFailed(GrounderError):
+    """The grounder raised on an answered frame; `transient`: whether that failure may pass."""
+
+    kind = "grounding"
+
+    def __init__(self, message: str, transient: bool = False):
+        super().__init__(message)
+        self.transient = transient
 
 
 class AmbiguousBoxFormat(NoBox):

@@ -11,14 +11,15 @@ from enum import Enum
 
 from vlmvac.deadline import stopping
 from vlmvac.teacher.base import (
-    BREAKER_OPEN,
-    DAY_STOPPED,
     ENDPOINT_ERRORS,
-    GROUNDING,
-    OVER_BUDGET,
     STOP_ERRORS,
+    TRANSIENT_ERRORS,
+    BreakerOpen,
+    DayStopped,
     Grounder,
+    GroundingFailed,
     NoBox,
+    OverBudget,
     Status,
     Teacher,
     TeacherError,
@@ -83,22 +84,19 @@ def _finish(
     its label keeps the answer and no box, and is never trained on (a box is never invented).
     """
     if reply is None:
-        return TeacherResult(frame.frame_id, Status.FAILED).failed_with(
-            error, f"{type(error).__name__}: {error}"
-        )
+        return TeacherResult(frame.frame_id, Status.FAILED, error=error)
     res = TeacherResult(
         frame.frame_id,
         Status.PARSE_ERROR,
         reply.raw,
         None,
-        "" if error is None else str(error),
+        error,
         reply.latency_s,
         reply.prompt_tokens,
         reply.completion_tokens,
         reply.cached,
         reply.model,
         reply.prompt_version,
-        error_kind="" if error is None else type(error).__name__,
     )
     if parsed is None:
         return res
@@ -109,15 +107,15 @@ def _finish(
         res.label = to_label(parsed, boxes, frame.image.shape[:2], scores, threshold)
     except NoBox as e:
         res.label = to_label(parsed, None, frame.image.shape[:2])
-        res.status, res.error, res.error_kind = Status.NO_BOX, str(e), type(e).__name__
+        res.status, res.error = Status.NO_BOX, e
         return res
     except Exception as e:
         log.warning("grounding %r on frame %s failed: %s", parsed.item, frame.frame_id, e)
-        return res.failed_with(e, f"grounding failed: {type(e).__name__}: {e}", GROUNDING)
+        why = f"grounding failed: {type(e).__name__}: {e}"
+        return res.failed_with(GroundingFailed(why, isinstance(e, TRANSIENT_ERRORS)))
     res.status = Status.OK
     if parsed.action == "avoid" and len(res.label.boxes) == 0:
-        res.status, res.error = Status.NO_BOX, f"no box grounded for {parsed.item!r}"
-        res.error_kind = NoBox.__name__
+        res.status, res.error = Status.NO_BOX, NoBox(f"no box grounded for {parsed.item!r}")
     return res
 
 
@@ -173,10 +171,8 @@ def query_frames(
     n_ask = len(frames) if max_queries is None else max(0, min(int(max_queries), len(frames)))
     results: list[TeacherResult | None] = [None] * len(frames)
     for i in range(n_ask, len(frames)):
-        why = f"over the query budget of {n_ask}"
-        results[i] = TeacherResult(
-            frames[i].frame_id, Status.DEFERRED, error=why, error_kind=OVER_BUDGET, transient=True
-        )
+        why = OverBudget(f"over the query budget of {n_ask}")
+        results[i] = TeacherResult(frames[i].frame_id, Status.DEFERRED, error=why)
     bar = None
     if progress and n_ask:
         from tqdm import tqdm
@@ -192,7 +188,7 @@ def query_frames(
                 _submit(pool, teacher, frames[i], remote, threshold): i
                 for i in itertools.islice(todo, concurrency)
             }
-            streak, tripped, kind = 0, "", ""
+            streak, tripped = 0, None  # tripped: why the frames not yet asked are not asked
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -205,31 +201,25 @@ def query_frames(
                     )
                     results[i] = res
                     streak = streak + 1 if broken else 0
-                    if not tripped and broken is Broken.STOP:
-                        tripped = f"not asked: the day stopped asking ({res.error})"
-                        kind = DAY_STOPPED
-                    elif not tripped and breaker and streak >= breaker:
-                        kind = BREAKER_OPEN
-                        tripped = (
-                            f"not asked: the circuit breaker opened after {streak} consecutive "
-                            f"endpoint failures (last: {res.error})"
+                    if tripped is None and broken is Broken.STOP:
+                        tripped = DayStopped(
+                            f"not asked: the day stopped asking ({res.error_text})"
                         )
-                    if tripped and not stop.is_set():
+                    elif tripped is None and breaker and streak >= breaker:
+                        tripped = BreakerOpen(
+                            f"not asked: the circuit breaker opened after {streak} consecutive "
+                            f"endpoint failures (last: {res.error_text})"
+                        )
+                    if tripped is not None and not stop.is_set():
                         stop.set()
                         log.warning("teacher: %s", tripped)
                     if bar is not None:
                         bar.update(1)
-                    if not tripped:
+                    if tripped is None:
                         for j in itertools.islice(todo, 1):
                             pending[_submit(pool, teacher, frames[j], remote, threshold)] = j
             for j in todo:
-                results[j] = TeacherResult(
-                    frames[j].frame_id,
-                    Status.FAILED,
-                    error=tripped,
-                    error_kind=kind,
-                    transient=True,
-                )
+                results[j] = TeacherResult(frames[j].frame_id, Status.FAILED, error=tripped)
     except BaseException:
         # SIGTERM, Ctrl-C, a crash: the workers' waits and requests end now, not at their
         # deadline, and nobody waits for them here
