@@ -48,6 +48,17 @@ def cases(tmp_root: Path, only: list[str] | None = None) -> Cases:
 def main() -> int:
     if sys.argv[1:] == ["--batch"]:
         return batch.batch_main()
+    if {"-h", "--help"} & set(sys.argv[1:]):
+        print(__doc__.strip() + "\n\nsections: " + " ".join(s.__name__ for s in SECTIONS))
+        return 0
+    unknown = set(sys.argv[1:]) - {s.__name__ for s in SECTIONS}
+    if unknown:
+        names = ", ".join(s.__name__ for s in SECTIONS)
+        print(
+            f"faults.py: no section {', '.join(sorted(unknown))}; choose from {names}",
+            file=sys.stderr,
+        )
+        return 2
     counts = dict.fromkeys(("tried", "clean", "traceback", "silent", "lost", "hung", "leak"), 0)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="vlmvac-faults-") as d:

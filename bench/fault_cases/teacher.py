@@ -209,8 +209,10 @@ def infinite_timeout(tmp: Path) -> None:
 def sigterm_in_a_backoff(tmp: Path) -> None:
     from test_teacher_deadlines import test_sigterm_stops_a_backfill_in_a_backoff_within_5_s as t
 
+    home = tmp / "prefect-home"  # empty: the command's temporary server migrates it itself
+    home.mkdir()
     try:
-        t(tmp)
+        t(tmp, home)
     except AssertionError as e:
         raise Outcome("hung", str(e)[:300]) from None
 

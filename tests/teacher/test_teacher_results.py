@@ -19,7 +19,6 @@ from vlmvac.teacher import (
     TeacherStopped,
     TeacherUnavailable,
     TeacherWaitTooLong,
-    error_kind,
     query_frames,
 )
 from vlmvac.teacher.base import Status, TeacherResult, unavailable
@@ -59,23 +58,23 @@ def test_a_subclass_of_an_open_breaker_stops_the_day_and_is_never_named_first() 
     assert str(e.value).endswith("fix the teacher and run it again")
 
 
-def test_each_error_keeps_its_stored_kind_text_and_whether_it_may_pass() -> None:
+def test_each_error_keeps_its_stored_text_and_whether_it_may_pass() -> None:
     cases = [
-        (BreakerOpen("not asked: b"), "breaker_open", "not asked: b", True),
-        (DayStopped("not asked: d"), "day_stopped", "not asked: d", True),
-        (OverBudget("over the query budget of 2"), "over_budget", "over the query budget of 2", 1),
-        (GroundingFailed("grounding failed: E: g", True), "grounding", "grounding failed: E: g", 1),
-        (GroundingFailed("grounding failed: E: g"), "grounding", "grounding failed: E: g", False),
-        (AnswerParseError("empty item", "a"), "AnswerParseError", "empty item (answer: 'a')", 0),
-        (NoBox("no box grounded for 'nails'"), "NoBox", "no box grounded for 'nails'", False),
-        (TeacherRefused("HTTP 401"), "TeacherRefused", "TeacherRefused: HTTP 401", False),
-        (TeacherStopped("stopped"), "TeacherStopped", "TeacherStopped: stopped", True),
-        (RuntimeError("boom"), "RuntimeError", "RuntimeError: boom", False),
+        (BreakerOpen("not asked: b"), "not asked: b", True),
+        (DayStopped("not asked: d"), "not asked: d", True),
+        (OverBudget("over the query budget of 2"), "over the query budget of 2", 1),
+        (GroundingFailed("grounding failed: E: g", True), "grounding failed: E: g", 1),
+        (GroundingFailed("grounding failed: E: g"), "grounding failed: E: g", False),
+        (AnswerParseError("empty item", "a"), "empty item (answer: 'a')", 0),
+        (NoBox("no box grounded for 'nails'"), "no box grounded for 'nails'", False),
+        (TeacherRefused("HTTP 401"), "TeacherRefused: HTTP 401", False),
+        (TeacherStopped("stopped"), "TeacherStopped: stopped", True),
+        (RuntimeError("boom"), "RuntimeError: boom", False),
     ]
-    for e, kind, text, transient in cases:
+    for e, text, transient in cases:
         res = TeacherResult("f", Status.FAILED, error=e)
         row = experience_row(run_keys("r", "replay", 0, 1), res, "ab" * 32, False, None)
-        assert (error_kind(e), res.error_text, row["error"]) == (kind, text, text)
+        assert (res.error_text, row["error"]) == (text, text)
         assert res.transient is bool(transient), e
     ok = TeacherResult("f", Status.OK)
     assert (ok.error_text, ok.transient) == ("", False)

@@ -25,7 +25,6 @@ from vlmvac.teacher.base import (
     TeacherUnavailable,
     TeacherUnreachable,
     TeacherWaitTooLong,
-    error_kind,
 )
 from vlmvac.teacher.boxes import BOX_FORMATS, parse_boxes
 from vlmvac.teacher.cache import CachedTeacher, ReplyCache, cache_key
@@ -81,7 +80,6 @@ __all__ = [
     "VLMGrounder",
     "cache_key",
     "canonical_item",
-    "error_kind",
     "parse_answer",
     "parse_boxes",
     "query_frames",

@@ -86,19 +86,13 @@ class TeacherUnavailable(TeacherError):
 class BreakerOpen(TeacherError):
     """Not asked: the circuit breaker had opened after consecutive endpoint failures."""
 
-    kind = "breaker_open"
-
 
 class DayStopped(TeacherError):
     """Not asked: a `STOP_ERRORS` failure had stopped the day asking."""
 
-    kind = "day_stopped"
-
 
 class OverBudget(TeacherError):
     """Not asked: over the day's query budget, so deferred to the next day."""
-
-    kind = "over_budget"
 
 
 # Failures that say the endpoint, not the frame, is broken: they count towards the breaker.
@@ -187,14 +181,6 @@ class TeacherResult:
         return isinstance(e, (*TRANSIENT_ERRORS, *NOT_ASKED))
 
 
-def error_kind(e: Exception) -> str:
-    """What failed, in a word: the class name of `e`, or the `kind` of a `NOT_ASKED` or a
-    `GroundingFailed` ("breaker_open", "day_stopped", "over_budget", "grounding")."""
-    if isinstance(e, (GroundingFailed, *NOT_ASKED)):
-        return e.kind
-    return type(e).__name__
-
-
 def unavailable(results: Sequence[TeacherResult], limit: float, what: str) -> None:
     """Raise TeacherUnavailable when the day stopped asking (the breaker opened, a `Retry-After`
     past the bound) or its failures pass `limit` (--max-teacher-failures: a share below 1).
@@ -239,8 +225,6 @@ class NoBox(GrounderError):
 
 class GroundingFailed(GrounderError):
     """The grounder raised on an answered frame; `transient`: whether that failure may pass."""
-
-    kind = "grounding"
 
     def __init__(self, message: str, transient: bool = False):
         super().__init__(message)
