@@ -21,7 +21,7 @@ from vlmvac.pool.images import (
     decode_image_file,
     image_header_size,
 )
-from vlmvac.sources import FrameSourceError, make_source, parse_source
+from vlmvac.sources import FrameSourceError, make_source
 
 # ---------------------------------------------------------------- frame folders
 
@@ -65,7 +65,7 @@ def test_an_empty_folder_is_an_error_not_a_zero_frame_day(tmp_path: Path) -> Non
     (tmp_path / "frames" / "d2" / "readme.txt").write_text("no frames tonight")
     with pytest.raises(FrameSourceError, match="day 2 folder .*d2 holds no image files"):
         make_source(f"folder:{tmp_path / 'frames'}")  # before any day runs
-    src = parse_source(f"folder:{tmp_path / 'frames'}")
+    src = make_source(f"folder:{tmp_path / 'frames'}", look=False)
     assert len(src.load_day(1).frames) == 1
     with pytest.raises(FrameSourceError, match="day 2 folder .*d2 holds no image files"):
         src.load_day(2)

@@ -37,7 +37,7 @@ from vlmvac.replay import (
     RandomReplay,
 )
 from vlmvac.replay.trust import Agreement, CleanlabCheck, LabelCheck, TrustAll
-from vlmvac.sources import SOURCES, make_source, parse_source
+from vlmvac.sources import SOURCES, make_source
 from vlmvac.sources.world import WORLDS
 from vlmvac.student import STUDENTS
 from vlmvac.teacher import (
@@ -156,7 +156,7 @@ IMAGE_FEATURES: Registry[Callable[[RunConfig, Any], ImageFeatures]] = Registry(
     colour=lambda cfg, student: ColourTextureFeatures(),
     student=lambda cfg, student: StudentFeatures(student),
 )
-# The RunConfig field each registry checks (`source` is a spec: `parse_source` checks it).
+# The RunConfig field each registry checks (`source` is a spec: `make_source` checks it).
 REGISTRIES: dict[str, Registry[Any]] = {
     "method": STRATEGIES,
     "teacher": TEACHERS,
@@ -239,7 +239,7 @@ def validate(cfg: RunConfig) -> None:
     if problem:
         raise ConfigError(*problem)
     try:  # the spec only: a folder may appear before the run starts
-        parse_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size)
+        make_source(cfg.source, cfg.seed, cfg.frames_per_day, cfg.image_size, look=False)
     except ValueError as e:
         raise ConfigError("source", str(e)) from None
 

@@ -35,19 +35,21 @@ __all__ = [
     "WorldSource",
     "make_source",
     "natural_key",
-    "parse_source",
 ]
 
 
-def parse_source(
+def make_source(
     spec: str,
     seed: int = 0,
     frames_per_day: int | None = None,
     image_size: int = 128,
     robot_id: str = "robot-0",
     world: str = "paper",
+    look: bool = True,
 ) -> FrameSource:
-    """The source a spec names, without looking at the disk; FrameSourceError for a bad spec."""
+    """The source a spec names: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`;
+    FrameSourceError for a bad spec, and with `look` for a frame folder that is not there or
+    holds no image. The world draws `robot_id`'s home (robot-0's is the paper's) in `world`."""
     kind, _, arg = spec.partition(":")
     cls = SOURCES.get(kind)
     if cls is None:
@@ -59,23 +61,9 @@ def parse_source(
         return cls.from_arg(arg, seed, frames_per_day, image_size, robot_id, world)
     if not arg:
         raise FrameSourceError(f"{kind}: needs a path, e.g. {kind}:/data/frames")
-    return cls.from_arg(arg, seed, frames_per_day, image_size)
-
-
-def make_source(
-    spec: str,
-    seed: int = 0,
-    frames_per_day: int | None = None,
-    image_size: int = 128,
-    robot_id: str = "robot-0",
-    world: str = "paper",
-) -> FrameSource:
-    """A frame source from its spec: `world`, `folder:PATH`, `video:PATH[@K]` or `rosbag:...`.
-
-    The world draws `robot_id`'s home (robot-0's is the paper's) in `world` (paper or large)."""
-    src = parse_source(spec, seed, frames_per_day, image_size, robot_id, world)
-    if isinstance(src, FolderSource):
-        src.check_days()  # a folder that is not there, or holds no image, fails now
+    src = cls.from_arg(arg, seed, frames_per_day, image_size)
+    if look and isinstance(src, FolderSource):
+        src.check_days()
     return src
 
 
