@@ -26,6 +26,23 @@ def test_every_package_is_listed_in_pyproject():
     assert found | {"vlmvac_flows"} == listed
 
 
+def test_every_data_file_is_in_package_data():
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    globs = [
+        (ROOT.joinpath(*package.split("."), pattern))
+        for package, patterns in data["package-data"].items()
+        for pattern in patterns
+    ]
+    files = [
+        p
+        for p in (ROOT / "vlmvac").rglob("*")
+        if p.is_file() and p.suffix not in {".py", ".pyc"} and "__pycache__" not in p.parts
+    ]
+    assert files, "no data files: the tables moved, or this test looks in the wrong place"
+    unlisted = [p for p in files if not any(p.match(str(g)) for g in globs)]
+    assert not unlisted, f"not in [tool.setuptools.package-data]: {unlisted}"
+
+
 @pytest.mark.slow
 def test_the_wheel_installs_vlmvac_flows_and_no_flows(tmp_path):
     wheels, site, elsewhere = tmp_path / "wheels", tmp_path / "site", tmp_path / "elsewhere"
@@ -36,6 +53,7 @@ def test_the_wheel_installs_vlmvac_flows_and_no_flows(tmp_path):
     (wheel,) = wheels.glob("vlmvac-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "vlmvac_flows/cli.py" in names and "vlmvac/pipeline/day.py" in names
+    assert "vlmvac/sources/world/data/paper.json" in names
     assert not [n for n in names if n.startswith("flows/")]
     assert (
         "vlmvac = vlmvac_flows.cli:main"
@@ -55,6 +73,14 @@ def test_the_wheel_installs_vlmvac_flows_and_no_flows(tmp_path):
     assert "No module named 'flows'" in run("import flows", "-S").stderr
     ok = run("from vlmvac_flows.cli import build_parser; build_parser().parse_args(['report'])")
     assert ok.returncode == 0, ok.stderr
+    # The worlds' data tables load from the wheel's own files (importlib.resources).
+    tables = run(
+        "import vlmvac.sources.world as w; from vlmvac.sources.world.large.names import"
+        " LARGE_ITEM_SYNONYMS as n; print(w.__file__, len(n))"
+    )
+    assert tables.returncode == 0, tables.stderr
+    where, count = tables.stdout.split()
+    assert where.startswith(str(site)) and int(count) == 33
 
 
 @pytest.mark.slow

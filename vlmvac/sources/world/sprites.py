@@ -13,6 +13,8 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
+from vlmvac.sources.world.tables import palettes
+
 SHIFT = 4  # cv2 drawing with 4 fractional bits: sub-pixel shapes stay smooth at 96 px
 ONE = 1 << SHIFT
 AA = cv2.LINE_AA
@@ -166,8 +168,7 @@ def cylinder(cv: Canvas, x0: float, x1: float, w: float, color, mask: bool = Tru
 
 
 # Metal palettes of rings, coins, keys, glitter and more.
-GOLD = [(222, 182, 72), (200, 160, 60), (232, 196, 110)]
-SILVER = [(196, 198, 206), (170, 172, 180), (215, 215, 222)]
+GOLD, SILVER = palettes("shared", "gold", "silver")
 
 
 # ---- debris: many small pieces in one or two patches on a frame-sized canvas ----

@@ -21,6 +21,11 @@ from vlmvac.sources.world.sprites import (
     patch_points,
     pick,
 )
+from vlmvac.sources.world.tables import palettes
+
+DUST, HAIR, RICE, COFFEE, CEREAL, SAND = palettes(
+    "large", "dust", "hair", "rice", "coffee grounds", "cereal", "sand"
+)
 
 
 def _specks(rng, s, palette, n, radius, k=5, spread=(0.06, 0.12), jitter=12.0) -> Canvas:
@@ -43,7 +48,7 @@ def _dust(rng: np.random.Generator, s: int) -> Sprite:
     cv = _specks(
         rng,
         s,
-        [(150, 150, 152), (180, 178, 175), (120, 118, 118)],
+        DUST,
         int(rng.integers(15, 35)),
         (0.008, 0.03),
         9,
@@ -56,7 +61,7 @@ def _dust(rng: np.random.Generator, s: int) -> Sprite:
 def _hair(rng: np.random.Generator, s: int) -> Sprite:
     """A few long thin curly strands, dark or fair."""
     cv = Canvas(s)
-    color = pick(rng, [(40, 30, 24), (90, 60, 36), (200, 170, 110), (20, 20, 22)])
+    color = pick(rng, HAIR)
     for _ in range(int(rng.integers(3, 8))):
         n = 24
         heading = rng.uniform(0, 2 * np.pi) + np.cumsum(rng.normal(0, 0.35, n))
@@ -73,7 +78,7 @@ def _rice(rng: np.random.Generator, s: int) -> Sprite:
     n = int(rng.integers(20, 50))
     for (x, y), col in zip(
         patch_points(rng, s, n, rng.uniform(0.06, 0.12)),
-        colours(rng, [(240, 238, 228), (226, 222, 206)], n, 8).tolist(),
+        colours(rng, RICE, n, 8).tolist(),
         strict=True,
     ):
         cv.ellipse(x, y, s * 0.018, s * 0.007, rng.uniform(0, 180), col)
@@ -85,7 +90,7 @@ def _coffee_grounds(rng: np.random.Generator, s: int) -> Sprite:
     cv = _specks(
         rng,
         s,
-        [(56, 36, 24), (74, 48, 30), (40, 28, 20)],
+        COFFEE,
         int(rng.integers(60, 140)),
         (0.003, 0.008),
         4,
@@ -108,7 +113,7 @@ def _cereal(rng: np.random.Generator, s: int) -> Sprite:
     n = int(rng.integers(6, 16))
     for (x, y), col in zip(
         patch_points(rng, s, n, rng.uniform(0.08, 0.14)),
-        colours(rng, [(214, 168, 92), (196, 146, 70)], n, 10).tolist(),
+        colours(rng, CEREAL, n, 10).tolist(),
         strict=True,
     ):
         r = s * rng.uniform(0.018, 0.026)
@@ -121,7 +126,7 @@ def _sand(rng: np.random.Generator, s: int) -> Sprite:
     cv = _specks(
         rng,
         s,
-        [(220, 196, 140), (200, 176, 120), (236, 216, 168)],
+        SAND,
         int(rng.integers(120, 220)),
         (0.002, 0.005),
         4,

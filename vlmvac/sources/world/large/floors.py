@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from vlmvac.sources.world.paper.floors import ROOMS, floor_texture
+from vlmvac.sources.world.tables import palettes
 from vlmvac.sources.world.textures import (
     bake_texture,
     cut_view,
@@ -152,7 +153,7 @@ def _persian_rug(rng: np.random.Generator, size: int) -> np.ndarray:
     return img * (1 + 0.08 * fibre_noise(rng, size))[..., None]
 
 
-_DOTS = [(214, 60, 60), (60, 120, 210), (240, 200, 40), (60, 170, 90), (150, 80, 190)]
+(_DOTS,) = palettes("large", "dots")
 
 
 def _polka_dot_rug(rng: np.random.Generator, size: int) -> np.ndarray:

@@ -25,6 +25,7 @@ from vlmvac.sources.world.sprites import (
     shade,
     side_for,
 )
+from vlmvac.sources.world.tables import palettes
 
 COMMON = ("crumbs", "NONE", "sprinkles")
 CATEGORIES = (
@@ -43,6 +44,7 @@ CATEGORIES = (
 )
 SUCK_CATEGORIES = ("crumbs", "sprinkles", "NONE")
 ACTION = {c: ("suck" if c in SUCK_CATEGORIES else "avoid") for c in CATEGORIES}
+LEGO, SOCK, CRUMB, SPRINKLE = palettes("paper", "lego", "sock", "crumb", "sprinkle")
 
 
 # ---- avoid items: each drawer gets the size L of the item's longest side in pixels ----
@@ -138,17 +140,6 @@ def _usb(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-LEGO = [
-    (200, 30, 30),
-    (245, 200, 20),
-    (20, 90, 190),
-    (30, 150, 60),
-    (240, 240, 240),
-    (30, 30, 30),
-    (250, 120, 20),
-]
-
-
 def _lego(rng: np.random.Generator, s: int) -> Sprite:
     """A coloured brick seen from above: studs with highlights, a darker side face."""
     nx, ny = pick(rng, [(4, 2), (2, 2), (3, 2), (2, 1), (4, 1), (3, 1)])
@@ -222,17 +213,6 @@ def _puzzle(rng: np.random.Generator, s: int) -> Sprite:
     edge = cv2.erode(cv.mask, np.ones((3, 3), np.uint8))
     sp.layer[(cv.mask > 0) & (edge < 128)] *= 0.55
     return sp
-
-
-SOCK = [
-    (235, 235, 232),
-    (40, 40, 46),
-    (140, 140, 146),
-    (30, 45, 100),
-    (190, 40, 50),
-    (230, 140, 170),
-    (90, 140, 80),
-]
 
 
 def _socks(rng: np.random.Generator, s: int) -> Sprite:
@@ -324,18 +304,6 @@ def _chair_leg(rng: np.random.Generator, s: int) -> Sprite:
 
 
 # ---- suck categories: full-frame sprites ----
-
-CRUMB = [(196, 158, 100), (170, 120, 70), (210, 180, 130), (140, 95, 55)]
-SPRINKLE = [
-    (240, 80, 150),
-    (250, 220, 40),
-    (60, 190, 80),
-    (60, 140, 240),
-    (250, 250, 250),
-    (250, 130, 30),
-    (200, 40, 40),
-    (150, 70, 200),
-]
 
 
 def _crumbs(rng: np.random.Generator, s: int) -> Sprite:

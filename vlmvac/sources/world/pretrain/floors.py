@@ -7,6 +7,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from vlmvac.sources.world.tables import palettes
 from vlmvac.sources.world.textures import (
     bake_texture,
     cut_view,
@@ -55,13 +56,7 @@ def _checkered_rug(rng: np.random.Generator, size: int) -> np.ndarray:
     return img * (1 + 0.06 * fibre_noise(rng, size)[..., None])
 
 
-_STRIPES = [
-    (40, 118, 122),
-    (212, 170, 52),
-    (232, 224, 204),
-    (58, 60, 66),
-    (196, 128, 140),
-]
+(_STRIPES,) = palettes("pretrain", "stripes")
 
 
 def _striped_rug(rng: np.random.Generator, size: int) -> np.ndarray:

@@ -21,6 +21,7 @@ from vlmvac.sources.world.sprites import (
     shade,
     side_for,
 )
+from vlmvac.sources.world.tables import palettes
 
 PRETRAIN_CATEGORIES = (
     "coin",
@@ -37,17 +38,10 @@ PRETRAIN_CATEGORIES = (
     "dice",
 )
 
-COPPER = [(184, 112, 58), (160, 96, 50)]
-PLASTIC = [
-    (200, 40, 40),
-    (40, 80, 190),
-    (240, 200, 30),
-    (40, 150, 70),
-    (235, 235, 235),
-    (30, 30, 34),
-    (240, 120, 30),
-    (150, 70, 190),
-]
+# BATTERY holds (body, end band) pairs, DICE (body, pips) pairs.
+COPPER, PLASTIC, BATTERY, BUTTON, LEAF, RUBBER, DICE = palettes(
+    "pretrain", "copper", "plastic", "battery", "button", "leaf", "rubber", "dice"
+)
 
 
 def _coin(rng: np.random.Generator, s: int) -> Sprite:
@@ -93,15 +87,6 @@ def _key(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-BATTERY = [  # (body, end band)
-    ((30, 30, 32), (190, 120, 60)),
-    ((40, 80, 180), (200, 200, 208)),
-    ((40, 140, 70), (30, 30, 32)),
-    ((200, 200, 208), (200, 40, 40)),
-    ((230, 190, 40), (30, 30, 32)),
-]
-
-
 def _battery(rng: np.random.Generator, s: int) -> Sprite:
     """An AA/AAA cell: a shiny cylinder with a coloured end band, a positive nub and a flat base."""
     length = s * rng.uniform(0.12, 0.17)
@@ -136,17 +121,6 @@ def _pen(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-BUTTON = [
-    (30, 40, 90),
-    (28, 28, 30),
-    (236, 234, 228),
-    (120, 78, 42),
-    (190, 40, 40),
-    (226, 210, 170),
-    (90, 120, 70),
-]
-
-
 def _button(rng: np.random.Generator, s: int) -> Sprite:
     """A small sewing button: a dull plastic disc, a dished centre and 2 or 4 thread holes."""
     d = s * rng.uniform(0.045, 0.075)
@@ -162,9 +136,6 @@ def _button(rng: np.random.Generator, s: int) -> Sprite:
         cv.circle(hx * k, hy * k, max(0.55, r * 0.13), shade(c, 0.35), mask=False)
     cv.ellipse(0, 0, r * 0.9, r * 0.9, 0, shade(c, 1.25), 1, False, arc=(200, 260))
     return cv.sprite()
-
-
-LEAF = [(72, 128, 48), (120, 150, 50), (214, 176, 52), (206, 112, 38), (130, 78, 40), (170, 52, 32)]
 
 
 def _leaf(rng: np.random.Generator, s: int) -> Sprite:
@@ -221,16 +192,6 @@ def _bottle_cap(rng: np.random.Generator, s: int) -> Sprite:
         cv.circle(0, 0, r * 0.8, jitter(rng, (220, 220, 214), 6), mask=False)
         cv.ellipse(0, 0, r * 0.7, r * 0.7, 0, (150, 152, 158), 1, False, arc=(20, 110))
     return cv.sprite()
-
-
-RUBBER = [
-    (204, 156, 96),
-    (206, 54, 50),
-    (60, 100, 200),
-    (232, 196, 50),
-    (70, 160, 80),
-    (150, 80, 180),
-]
 
 
 def _rubber_band(rng: np.random.Generator, s: int) -> Sprite:
@@ -343,13 +304,6 @@ def _hair_clip(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-DICE = [  # (body, pips)
-    ((244, 242, 236), (24, 24, 26)),
-    ((200, 30, 34), (245, 245, 245)),
-    ((28, 28, 30), (245, 245, 245)),
-    ((40, 140, 70), (245, 245, 245)),
-    ((40, 80, 190), (245, 245, 245)),
-]
 _PIPS = {
     1: [(0, 0)],
     2: [(-1, -1), (1, 1)],
