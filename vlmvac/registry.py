@@ -1,8 +1,9 @@
 """One registry helper for every kind of named component (teachers, students, sources, ...).
 
-A `Registry` maps names to entries (a class, or a factory) and answers an unknown name with one
-line naming the valid ones. Whatever a component says about itself (`needs_truth`,
-`default_grounder`, ...) is read from its class through `trait`, never from its name.
+A `Registry` maps names to entries (a class, or a factory, or the functions a module names after
+them: `of_functions`) and answers an unknown name with one line naming the valid ones. Whatever a
+component says about itself (`needs_truth`, `default_grounder`, ...) is read from its class
+through `trait`, never from its name.
 """
 
 from __future__ import annotations
@@ -50,6 +51,21 @@ class Registry(dict[str, T]):
         """Add (or replace) the entry called `name`; returns it."""
         self[name] = entry
         return entry
+
+    @classmethod
+    def of_functions(
+        cls, kind: str, names: Iterable[str], *namespaces: Mapping[str, Any]
+    ) -> Registry[Any]:
+        """Each name's function, found by its name: `_<name>` in lower case with `_` for spaces
+        (`"USB drive"`: `_usb_drive`), in exactly one of the namespaces (a module's `globals()`)."""
+        entries = []
+        for name in names:
+            key = "_" + name.lower().replace(" ", "_")
+            found = [space[key] for space in namespaces if key in space]
+            if len(found) != 1:
+                raise ValueError(f"{kind} {name!r}: {len(found)} functions {key}, not one")
+            entries.append((name, found[0]))
+        return cls(kind, entries)
 
     def names(self) -> list[str]:
         """The registered names, in registration order."""

@@ -2,13 +2,18 @@
 
 A floor is a builder `(rng, size) -> float RGB texture`; `bake_texture` seeds and caches it once per
 world stream, `pose_texture` pre-warps it into small rotations and scales, `cut_view` takes one
-frame's view of it.
+frame's view of it. `Floors` is one world's set of them, with those steps cached.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
+from functools import lru_cache
+
 import cv2
 import numpy as np
+
+Builder = Callable[[np.random.Generator, int], np.ndarray]
 
 # Each room's base texture comes from a fixed seed: the house's floors are the same in every world.
 TEXTURE_SEED = 20250519
@@ -93,3 +98,48 @@ def cut_view(
     if rng.random() < 0.5:
         view = view[::-1]
     return view.astype(np.float32)
+
+
+class Floors:
+    """A world's floors: the builder of each, its texture baked from stream `stream` + the floor's
+    index among `builders`, posed and cut into camera views, all cached.
+
+    `base`'s floors come first among `names` and are drawn by `base` (the large world's rooms
+    include the paper's); `noun` names a floor in the unknown-floor error.
+    """
+
+    def __init__(
+        self,
+        builders: Mapping[str, Builder],
+        stream: int,
+        noun: str = "floor",
+        base: Floors | None = None,
+    ) -> None:
+        self._builders, self._stream, self._noun, self._base = dict(builders), stream, noun, base
+        self.names = (*(() if base is None else base.names), *builders)
+        self.texture = lru_cache(maxsize=32)(self._texture)
+        self._posed = lru_cache(maxsize=32)(self._pose)
+
+    def _drawer(self, floor: str) -> Floors:
+        """The Floors that draws `floor`: this one, or its base."""
+        if self._base is not None and floor in self._base.names:
+            return self._base
+        if floor not in self._builders:
+            raise ValueError(f"unknown {self._noun} {floor!r}; choose from {', '.join(self.names)}")
+        return self
+
+    def _texture(self, floor: str, image_size: int) -> np.ndarray:
+        """The floor's base texture as uint8 (2*image_size, 2*image_size, 3), read-only."""
+        owner = self._drawer(floor)
+        if owner is not self:
+            return owner.texture(floor, image_size)
+        stream = self._stream + list(self._builders).index(floor)
+        return bake_texture(self._builders[floor], stream, image_size)
+
+    def _pose(self, floor: str, image_size: int) -> tuple[np.ndarray, ...]:
+        return pose_texture(self.texture(floor, image_size), image_size)
+
+    def view(self, rng: np.random.Generator, floor: str, image_size: int) -> np.ndarray:
+        """A float32 camera view of the floor: one of 11 small poses, a random offset, flips."""
+        owner = self._drawer(floor)
+        return cut_view(rng, owner._posed(floor, image_size), image_size)

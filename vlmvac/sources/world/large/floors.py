@@ -8,18 +8,15 @@ sprinkles read differently on each.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import cv2
 import numpy as np
 
-from vlmvac.sources.world.paper.floors import ROOMS, floor_texture
+from vlmvac.registry import Registry
+from vlmvac.sources.world.paper.floors import PAPER_FLOORS, ROOMS
 from vlmvac.sources.world.tables import palettes
 from vlmvac.sources.world.textures import (
-    bake_texture,
-    cut_view,
+    Floors,
     fibre_noise,
-    pose_texture,
     smooth_noise,
     streak_noise,
     tile_offsets,
@@ -55,9 +52,6 @@ FLOOR_PATTERNED = frozenset(
     {"zigzag carpet", "herringbone parquet", "hexagon tiles", "persian rug", "polka dot rug"}
 )
 
-# Texture streams 200+ never meet the paper's rooms (0-2), the noise bank (99) or pretraining's.
-_STREAM = 200
-
 
 def _beige_carpet(rng: np.random.Generator, size: int) -> np.ndarray:
     """A plain warm beige loop-pile carpet: fine fibre, faint mottling."""
@@ -87,7 +81,7 @@ def _dark_walnut(rng: np.random.Generator, size: int) -> np.ndarray:
     return _planks(rng, size, (92, 60, 40), max(6, size // 10))
 
 
-def _herringbone(rng: np.random.Generator, size: int) -> np.ndarray:
+def _herringbone_parquet(rng: np.random.Generator, size: int) -> np.ndarray:
     """Honey oak blocks laid in a herringbone: alternating diagonal strips with seams."""
     w = max(6.0, size / 14)
     ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
@@ -194,34 +188,8 @@ def _polished_concrete(rng: np.random.Generator, size: int) -> np.ndarray:
     return img
 
 
-_BUILDERS = {
-    "beige carpet": _beige_carpet,
-    "dark walnut": _dark_walnut,
-    "herringbone parquet": _herringbone,
-    "hexagon tiles": _hexagon_tiles,
-    "speckled linoleum": _speckled_linoleum,
-    "persian rug": _persian_rug,
-    "polka dot rug": _polka_dot_rug,
-    "cork floor": _cork_floor,
-    "polished concrete": _polished_concrete,
-}
-
-
-@lru_cache(maxsize=32)
-def large_floor_texture(floor: str, image_size: int) -> np.ndarray:
-    """The floor's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
-    if floor in ROOMS:
-        return floor_texture(floor, image_size)
-    if floor not in _BUILDERS:
-        raise ValueError(f"unknown floor {floor!r}; choose from {', '.join(LARGE_FLOORS)}")
-    return bake_texture(_BUILDERS[floor], _STREAM + NEW_FLOORS.index(floor), image_size)
-
-
-@lru_cache(maxsize=32)
-def _posed(floor: str, image_size: int) -> tuple[np.ndarray, ...]:
-    return pose_texture(large_floor_texture(floor, image_size), image_size)
-
-
-def large_floor_view(rng: np.random.Generator, floor: str, image_size: int) -> np.ndarray:
-    """A float32 camera view of a large-world floor, cut like the paper's rooms' views."""
-    return cut_view(rng, _posed(floor, image_size), image_size)
+# Texture streams 200+ never meet the paper's rooms (0-2), the noise bank (99) or pretraining's.
+_BUILDERS = Registry.of_functions("floor builder", NEW_FLOORS, globals())
+_FLOORS = Floors(_BUILDERS, 200, base=PAPER_FLOORS)
+large_floor_texture = _FLOORS.texture  # cached, read-only
+large_floor_view = _FLOORS.view  # cut like the paper's rooms' views

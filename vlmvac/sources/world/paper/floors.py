@@ -2,18 +2,11 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import cv2
 import numpy as np
 
-from vlmvac.sources.world.textures import (
-    bake_texture,
-    cut_view,
-    pose_texture,
-    smooth_noise,
-    streak_noise,
-)
+from vlmvac.registry import Registry
+from vlmvac.sources.world.textures import Floors, smooth_noise, streak_noise
 
 ROOMS = ("gray carpet", "wooden floor", "zigzag carpet")
 
@@ -74,27 +67,6 @@ def _zigzag_carpet(rng: np.random.Generator, size: int) -> np.ndarray:
     return img * (1.0 + 0.07 * fibre[..., None])
 
 
-_BUILDERS = {
-    "gray carpet": _gray_carpet,
-    "wooden floor": _wooden_floor,
-    "zigzag carpet": _zigzag_carpet,
-}
-
-
-@lru_cache(maxsize=16)
-def floor_texture(room: str, image_size: int) -> np.ndarray:
-    """The room's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
-    if room not in _BUILDERS:
-        raise ValueError(f"unknown room {room!r}; choose from {', '.join(ROOMS)}")
-    return bake_texture(_BUILDERS[room], ROOMS.index(room), image_size)
-
-
-@lru_cache(maxsize=16)
-def _posed_textures(room: str, image_size: int) -> tuple[np.ndarray, ...]:
-    """The room's texture in each pose (see `pose_texture`), cached."""
-    return pose_texture(floor_texture(room, image_size), image_size)
-
-
-def floor_view(rng: np.random.Generator, room: str, image_size: int) -> np.ndarray:
-    """A float32 camera view of the room's floor: one of 11 small rotations/scales, random offset, flips."""
-    return cut_view(rng, _posed_textures(room, image_size), image_size)
+PAPER_FLOORS = Floors(Registry.of_functions("room builder", ROOMS, globals()), 0, "room")
+floor_texture = PAPER_FLOORS.texture  # cached, read-only
+floor_view = PAPER_FLOORS.view

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import cv2
 import numpy as np
 
+from vlmvac.registry import Registry
 from vlmvac.sources.world.tables import palettes
 from vlmvac.sources.world.textures import (
-    bake_texture,
-    cut_view,
+    Floors,
     fibre_noise,
-    pose_texture,
     smooth_noise,
     tile_grid,
     tile_offsets,
@@ -28,8 +25,6 @@ PRETRAIN_FLOORS = (
     "green shag rug",
 )
 
-# Texture streams 100+ never meet the evaluation rooms' (0-2) or the sensor noise bank's (99).
-_STREAM = 100
 _AA = cv2.LINE_AA
 
 
@@ -155,30 +150,7 @@ def _green_shag_rug(rng: np.random.Generator, size: int) -> np.ndarray:
     return base * (1 + pile)[..., None]
 
 
-_BUILDERS = {
-    "ceramic tiles": _ceramic_tiles,
-    "checkered rug": _checkered_rug,
-    "striped rug": _striped_rug,
-    "marble": _marble,
-    "terracotta": _terracotta,
-    "dark slate": _dark_slate,
-    "green shag rug": _green_shag_rug,
-}
-
-
-@lru_cache(maxsize=32)
-def pretrain_floor_texture(floor: str, image_size: int) -> np.ndarray:
-    """The floor's base texture as uint8 (2*image_size, 2*image_size, 3), cached, read-only."""
-    if floor not in _BUILDERS:
-        raise ValueError(f"unknown floor {floor!r}; choose from {', '.join(PRETRAIN_FLOORS)}")
-    return bake_texture(_BUILDERS[floor], _STREAM + PRETRAIN_FLOORS.index(floor), image_size)
-
-
-@lru_cache(maxsize=32)
-def _posed(floor: str, image_size: int) -> tuple[np.ndarray, ...]:
-    return pose_texture(pretrain_floor_texture(floor, image_size), image_size)
-
-
-def pretrain_floor_view(rng: np.random.Generator, floor: str, image_size: int) -> np.ndarray:
-    """A float32 camera view of a pretraining floor, cut like the evaluation rooms' views."""
-    return cut_view(rng, _posed(floor, image_size), image_size)
+# Texture streams 100+ never meet the evaluation rooms' (0-2) or the sensor noise bank's (99).
+_FLOORS = Floors(Registry.of_functions("floor builder", PRETRAIN_FLOORS, globals()), 100)
+pretrain_floor_texture = _FLOORS.texture  # cached, read-only
+pretrain_floor_view = _FLOORS.view  # cut like the evaluation rooms' views
