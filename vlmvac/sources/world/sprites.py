@@ -6,7 +6,7 @@ Canvas with sub-pixel anti-aliased shapes and placed in the frame by `render`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -31,6 +31,9 @@ class Sprite:
     alpha: np.ndarray
     x0: int = 0
     y0: int = 0
+
+
+Drawer = Callable[[np.random.Generator, int], Sprite]  # (rng, frame side) -> one drawn instance
 
 
 class Canvas:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import cv2
 import numpy as np
 
@@ -133,14 +131,3 @@ def _sand(rng: np.random.Generator, s: int) -> Sprite:
         (0.05, 0.09),
     )
     return cv.sprite()
-
-
-DEBRIS_DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    "dust": _dust,
-    "hair": _hair,
-    "rice": _rice,
-    "coffee grounds": _coffee_grounds,
-    "glitter": _glitter,
-    "cereal": _cereal,
-    "sand": _sand,
-}

@@ -10,14 +10,10 @@ shows through them, so their look changes with the floor.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import numpy as np
-
-from vlmvac.sources.world.large.debris import DEBRIS_DRAWERS
-from vlmvac.sources.world.large.objects import OBJECT_DRAWERS
-from vlmvac.sources.world.paper.items import DRAWERS
-from vlmvac.sources.world.sprites import Sprite
+from vlmvac.registry import Registry
+from vlmvac.sources.world.large import debris, objects
+from vlmvac.sources.world.paper import items as paper_items
+from vlmvac.sources.world.sprites import Drawer
 
 # (category, action, size class, finish); the paper's 12 first, in its order.
 CATALOGUE: tuple[tuple[str, str, str | None, str], ...] = (
@@ -64,9 +60,8 @@ LARGE_SIZE = {c: z for c, _, z, _ in CATALOGUE}
 LARGE_FINISH = {c: f for c, _, _, f in CATALOGUE}
 TRANSLUCENT = frozenset({"liquid spill", "glass shards", "glass bead", "dust"})
 
-LARGE_DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    **DRAWERS,
-    **DEBRIS_DRAWERS,
-    **OBJECT_DRAWERS,
-}
+# The paper's drawers, and the new categories' drawers in debris.py and objects.py.
+LARGE_DRAWERS: Registry[Drawer] = Registry.of_functions(
+    "large-world drawer", LARGE_CATEGORIES, vars(paper_items), vars(debris), vars(objects)
+)
 LARGE_FULL_FRAME = frozenset({c for c, a in LARGE_ACTION.items() if a == "suck"} | {"chair leg"})

@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from vlmvac.sources.world.sprites import (
@@ -254,21 +252,3 @@ def _toy_ball(rng: np.random.Generator, s: int) -> Sprite:
     cv.ellipse(0, 0, d * 0.45, d * 0.12, rng.uniform(0, 180), (240, 240, 240), mask=False)
     cv.circle(-d * 0.18, -d * 0.18, d * 0.08, (255, 255, 255), mask=False)
     return cv.sprite()
-
-
-OBJECT_DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    "earring": _earring,
-    "thumbtack": _thumbtack,
-    "pill": _pill,
-    "safety pin": _safety_pin,
-    "glass bead": _glass_bead,
-    "earbud": _earbud,
-    "shoe": _shoe,
-    "phone": _phone,
-    "book": _book,
-    "liquid spill": _liquid_spill,
-    "pet vomit": _pet_vomit,
-    "glass shards": _glass_shards,
-    "towel": _towel,
-    "toy ball": _toy_ball,
-}

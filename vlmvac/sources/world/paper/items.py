@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import cv2
 import numpy as np
 
+from vlmvac.registry import Registry
 from vlmvac.sources.world.sprites import (
     AA,
     GOLD,
@@ -14,6 +13,7 @@ from vlmvac.sources.world.sprites import (
     SHIFT,
     SILVER,
     Canvas,
+    Drawer,
     Sprite,
     arc_points,
     clamp_color,
@@ -111,7 +111,7 @@ def _paperclip(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-def _usb(rng: np.random.Generator, s: int) -> Sprite:
+def _usb_drive(rng: np.random.Generator, s: int) -> Sprite:
     """A small plastic body with a metal plug and its two contact holes."""
     length = s * rng.uniform(0.13, 0.2)
     cv = Canvas(side_for(length))
@@ -161,7 +161,7 @@ def _lego(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-def _puzzle(rng: np.random.Generator, s: int) -> Sprite:
+def _puzzle_piece(rng: np.random.Generator, s: int) -> Sprite:
     """A square body with knobs and sockets, a printed colour pattern and a cardboard edge."""
     size = s * rng.uniform(0.085, 0.13)
     cv = Canvas(side_for(size * 1.7))
@@ -239,7 +239,7 @@ def _socks(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite(soft=0.35)
 
 
-def _feces(rng: np.random.Generator, s: int) -> Sprite:
+def _pet_feces(rng: np.random.Generator, s: int) -> Sprite:
     """A brown lumpy coil: a bent log of overlapping lumps, darker creases, a moist sheen."""
     length = s * rng.uniform(0.12, 0.2)
     cv = Canvas(side_for(length))
@@ -343,20 +343,7 @@ def _none(rng: np.random.Generator, s: int) -> Sprite:
     return Sprite(np.zeros((s, s, 3), np.float32), np.zeros((s, s), np.float32))
 
 
-DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    "crumbs": _crumbs,
-    "sprinkles": _sprinkles,
-    "NONE": _none,
-    "pet feces": _feces,
-    "ring": _ring,
-    "chair leg": _chair_leg,
-    "socks": _socks,
-    "puzzle piece": _puzzle,
-    "paperclip": _paperclip,
-    "USB drive": _usb,
-    "nails": _nails,
-    "lego": _lego,
-}
+DRAWERS: Registry[Drawer] = Registry.of_functions("paper-world drawer", CATEGORIES, globals())
 FULL_FRAME = frozenset(
     {"crumbs", "sprinkles", "NONE", "chair leg"}
 )  # drawn on a frame-sized canvas

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
+from vlmvac.registry import Registry
 from vlmvac.sources.world.sprites import (
     GOLD,
     SILVER,
     Canvas,
+    Drawer,
     Sprite,
     arc_points,
     cylinder,
@@ -331,17 +331,6 @@ def _dice(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-PRETRAIN_DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    "coin": _coin,
-    "key": _key,
-    "battery": _battery,
-    "pen": _pen,
-    "button": _button,
-    "leaf": _leaf,
-    "bottle cap": _bottle_cap,
-    "rubber band": _rubber_band,
-    "toy car": _toy_car,
-    "cable": _cable,
-    "hair clip": _hair_clip,
-    "dice": _dice,
-}
+PRETRAIN_DRAWERS: Registry[Drawer] = Registry.of_functions(
+    "pretraining drawer", PRETRAIN_CATEGORIES, globals()
+)
