@@ -170,7 +170,7 @@ def cylinder(cv: Canvas, x0: float, x1: float, w: float, color, mask: bool = Tru
         cv.poly(rect(x0, a, x1, b), shade(color, lum), mask=mask)
 
 
-# Metal palettes of rings, coins, keys, glitter and more.
+# Metal palettes of rings, coins, keys and more.
 GOLD, SILVER = palettes("shared", "gold", "silver")
 
 
@@ -190,3 +190,47 @@ def colours(
     """n colours drawn from the palette, each jittered by up to +-amount."""
     pal = np.asarray(palette, np.float64)
     return np.clip(pal[rng.integers(0, len(pal), n)] + rng.uniform(-amount, amount, (n, 3)), 0, 255)
+
+
+def specks(
+    rng: np.random.Generator,
+    s: int,
+    palette: Sequence[Color],
+    n: int,
+    radius: tuple[float, float],
+    k: int = 5,
+    spread: tuple[float, float] = (0.06, 0.12),
+    amount: float = 12.0,
+    lobes: tuple[float, float] = (0.6, 1.3),
+) -> Canvas:
+    """n irregular k-gons (radius and spread ranges in frame sides, each vertex `lobes` times its
+    radius), of the palette's colours jittered by +-amount, in one or two patches on a full canvas."""
+    cv = Canvas(s)
+    centres = patch_points(rng, s, n, rng.uniform(*spread))
+    r = s * rng.uniform(*radius, (n, 1))
+    ang = np.sort(rng.uniform(0, 2 * np.pi, (n, k)), axis=1)
+    rad = r * rng.uniform(*lobes, (n, k))
+    pts = centres[:, None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
+    polys = list(np.round((pts + cv.c) * ONE).astype(np.int32))
+    for p, col in zip(polys, colours(rng, palette, n, amount).tolist(), strict=True):
+        cv2.fillPoly(cv.layer, [p], col, AA, SHIFT)
+    cv2.fillPoly(cv.mask, polys, 255, AA, SHIFT)
+    return cv
+
+
+def scatter(
+    rng: np.random.Generator,
+    s: int,
+    palette: Sequence[Color],
+    n: int,
+    spread: tuple[float, float],
+    amount: float,
+    piece: Callable[[Canvas, float, float, list[float]], None],
+) -> Sprite:
+    """n pieces, each drawn by `piece(canvas, x, y, colour)`, at patch points (`spread` a range)
+    in the palette's colours jittered by +-amount, on a full canvas."""
+    cv = Canvas(s)
+    points = patch_points(rng, s, n, rng.uniform(*spread))
+    for (x, y), col in zip(points, colours(rng, palette, n, amount).tolist(), strict=True):
+        piece(cv, x, y, col)
+    return cv.sprite()

@@ -6,51 +6,25 @@ import cv2
 import numpy as np
 
 from vlmvac.sources.world.sprites import (
-    AA,
-    GOLD,
-    ONE,
-    SHIFT,
-    SILVER,
     Canvas,
     Sprite,
-    colours,
     faded,
     jitter,
     patch_points,
     pick,
+    scatter,
+    specks,
 )
 from vlmvac.sources.world.tables import palettes
 
-DUST, HAIR, RICE, COFFEE, CEREAL, SAND = palettes(
-    "large", "dust", "hair", "rice", "coffee grounds", "cereal", "sand"
+DUST, HAIR, RICE, COFFEE, GLITTER, CEREAL, SAND = palettes(
+    "large", "dust", "hair", "rice", "coffee grounds", "glitter", "cereal", "sand"
 )
-
-
-def _specks(rng, s, palette, n, radius, k=5, spread=(0.06, 0.12), jitter=12.0) -> Canvas:
-    """n irregular k-gons of the palette's colours in one or two patches, on a full canvas."""
-    cv = Canvas(s)
-    centres = patch_points(rng, s, n, rng.uniform(*spread))
-    r = s * rng.uniform(*radius, (n, 1))
-    ang = np.sort(rng.uniform(0, 2 * np.pi, (n, k)), axis=1)
-    rad = r * rng.uniform(0.6, 1.3, (n, k))
-    pts = centres[:, None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
-    polys = list(np.round((pts + cv.c) * ONE).astype(np.int32))
-    for p, col in zip(polys, colours(rng, palette, n, jitter).tolist(), strict=True):
-        cv2.fillPoly(cv.layer, [p], col, AA, SHIFT)
-    cv2.fillPoly(cv.mask, polys, 255, AA, SHIFT)
-    return cv
 
 
 def _dust(rng: np.random.Generator, s: int) -> Sprite:
     """Soft gray fluff balls and specks, partly see-through."""
-    cv = _specks(
-        rng,
-        s,
-        DUST,
-        int(rng.integers(15, 35)),
-        (0.008, 0.03),
-        9,
-    )
+    cv = specks(rng, s, DUST, int(rng.integers(15, 35)), (0.008, 0.03), 9)
     sp = cv.sprite()
     sp.alpha = cv2.GaussianBlur(sp.alpha, (0, 0), 0.8)
     return faded(sp, 0.75)
@@ -72,34 +46,22 @@ def _hair(rng: np.random.Generator, s: int) -> Sprite:
 
 def _rice(rng: np.random.Generator, s: int) -> Sprite:
     """White grains: small elongated ellipses."""
-    cv = Canvas(s)
-    n = int(rng.integers(20, 50))
-    for (x, y), col in zip(
-        patch_points(rng, s, n, rng.uniform(0.06, 0.12)),
-        colours(rng, RICE, n, 8).tolist(),
-        strict=True,
-    ):
+
+    def grain(cv: Canvas, x: float, y: float, col: list[float]) -> None:
         cv.ellipse(x, y, s * 0.018, s * 0.007, rng.uniform(0, 180), col)
-    return cv.sprite()
+
+    return scatter(rng, s, RICE, int(rng.integers(20, 50)), (0.06, 0.12), 8, grain)
 
 
 def _coffee_grounds(rng: np.random.Generator, s: int) -> Sprite:
     """Many tiny dark-brown grains."""
-    cv = _specks(
-        rng,
-        s,
-        COFFEE,
-        int(rng.integers(60, 140)),
-        (0.003, 0.008),
-        4,
-    )
+    cv = specks(rng, s, COFFEE, int(rng.integers(60, 140)), (0.003, 0.008), 4)
     return cv.sprite()
 
 
 def _glitter(rng: np.random.Generator, s: int) -> Sprite:
     """Tiny bright metallic flakes that catch the light."""
-    palette = GOLD + SILVER + [(240, 80, 200), (80, 200, 240)]
-    cv = _specks(rng, s, palette, int(rng.integers(40, 100)), (0.003, 0.007), 4, jitter=20)
+    cv = specks(rng, s, GLITTER, int(rng.integers(40, 100)), (0.003, 0.007), 4, amount=20)
     for x, y in patch_points(rng, s, 12, 0.1):
         cv.circle(x, y, max(0.6, s * 0.004), (255, 255, 255), mask=True)
     return cv.sprite()
@@ -107,27 +69,15 @@ def _glitter(rng: np.random.Generator, s: int) -> Sprite:
 
 def _cereal(rng: np.random.Generator, s: int) -> Sprite:
     """Toasted oat rings: small tan annuli (a ring look-alike that is food)."""
-    cv = Canvas(s)
-    n = int(rng.integers(6, 16))
-    for (x, y), col in zip(
-        patch_points(rng, s, n, rng.uniform(0.08, 0.14)),
-        colours(rng, CEREAL, n, 10).tolist(),
-        strict=True,
-    ):
+
+    def oat_ring(cv: Canvas, x: float, y: float, col: list[float]) -> None:
         r = s * rng.uniform(0.018, 0.026)
         cv.ellipse(x, y, r * 0.7, r * 0.7, 0, col, max(1.5, r * 0.6))
-    return cv.sprite()
+
+    return scatter(rng, s, CEREAL, int(rng.integers(6, 16)), (0.08, 0.14), 10, oat_ring)
 
 
 def _sand(rng: np.random.Generator, s: int) -> Sprite:
     """A dense drift of pale yellow grains."""
-    cv = _specks(
-        rng,
-        s,
-        SAND,
-        int(rng.integers(120, 220)),
-        (0.002, 0.005),
-        4,
-        (0.05, 0.09),
-    )
+    cv = specks(rng, s, SAND, int(rng.integers(120, 220)), (0.002, 0.005), 4, (0.05, 0.09))
     return cv.sprite()

@@ -24,6 +24,7 @@ from vlmvac.sources.world.sprites import (
     rect,
     shade,
     side_for,
+    specks,
 )
 from vlmvac.sources.world.tables import palettes
 
@@ -172,25 +173,16 @@ def _puzzle_piece(rng: np.random.Generator, s: int) -> Sprite:
     kinds = rng.integers(0, 3, 4)  # 0 flat, 1 knob out, 2 socket in
     if not (kinds == 1).any():
         kinds[int(rng.integers(4))] = 1
-    for (dx, dy), k in zip(sides, kinds, strict=True):
-        if k == 1:
-            cv.circle(
-                dx * (half + knob * 0.7),
-                dy * (half + knob * 0.7),
-                knob * 1.05,
-                clamp_color(base * 0.7),
-            )
+
+    def knobs(r: float, color, mask: bool = True) -> None:
+        for (dx, dy), k in zip(sides, kinds, strict=True):
+            if k == 1:
+                cv.circle(dx * (half + knob * 0.7), dy * (half + knob * 0.7), r, color, mask)
+
+    knobs(knob * 1.05, clamp_color(base * 0.7))
     inner = base * 1.0
     cv.poly(rect(-half + 1, -half + 1, half - 1, half - 1), clamp_color(inner), mask=False)
-    for (dx, dy), k in zip(sides, kinds, strict=True):
-        if k == 1:
-            cv.circle(
-                dx * (half + knob * 0.7),
-                dy * (half + knob * 0.7),
-                knob * 0.85,
-                clamp_color(inner),
-                mask=False,
-            )
+    knobs(knob * 0.85, clamp_color(inner), mask=False)
     # A patch of the printed picture: one or two soft colour areas.
     for _ in range(int(rng.integers(1, 3))):
         blob = np.clip(base + rng.uniform(-70, 70, 3), 0, 255)
@@ -308,18 +300,8 @@ def _chair_leg(rng: np.random.Generator, s: int) -> Sprite:
 
 def _crumbs(rng: np.random.Generator, s: int) -> Sprite:
     """Many small irregular tan specks in one or two patches."""
-    cv = Canvas(s)
-    n, k = int(rng.integers(25, 70)), 5
-    centres = patch_points(rng, s, n, rng.uniform(0.06, 0.12))
-    r = s * rng.uniform(0.006, 0.016, (n, 1))
-    ang = np.sort(rng.uniform(0, 2 * np.pi, (n, k)), axis=1)
-    rad = r * rng.uniform(0.5, 1.3, (n, k))
-    pts = centres[:, None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
-    polys = list(np.round((pts + cv.c) * ONE).astype(np.int32))
-    for p, col in zip(polys, colours(rng, CRUMB, n, 15).tolist(), strict=True):
-        cv2.fillPoly(cv.layer, [p], col, AA, SHIFT)
-    cv2.fillPoly(cv.mask, polys, 255, AA, SHIFT)
-    return cv.sprite()
+    n = int(rng.integers(25, 70))
+    return specks(rng, s, CRUMB, n, (0.006, 0.016), amount=15, lobes=(0.5, 1.3)).sprite()
 
 
 def _sprinkles(rng: np.random.Generator, s: int) -> Sprite:
