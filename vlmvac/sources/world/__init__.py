@@ -5,8 +5,8 @@ A world is a folder of floors, items and homes: `paper/` (the paper's 3 rooms an
 pretraining world, disjoint from both). Each run world registers its `World` (`spec.py`) in
 `WORLDS` with one line; `--world` names one. Shared by every world: `textures.py` and `camera.py`
 (floor views, light, sensor), `sprites.py` (drawing items), `render.py` (one frame), `home.py`
-and `schedule.py` (a robot's home and its days), `mosaic.py` (contact sheets). `WorldSource` is
-the `--source world` frame source.
+and `schedule.py` (a robot's home and its days), `mosaic.py` (contact sheets), `tables.py` (the
+palettes and names in `data/<world>.json`). `WorldSource` is the `--source world` frame source.
 """
 
 from __future__ import annotations
