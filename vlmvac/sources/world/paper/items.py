@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import cv2
 import numpy as np
 
+from vlmvac.registry import Registry
 from vlmvac.sources.world.sprites import (
     AA,
     GOLD,
@@ -14,6 +13,7 @@ from vlmvac.sources.world.sprites import (
     SHIFT,
     SILVER,
     Canvas,
+    Drawer,
     Sprite,
     arc_points,
     clamp_color,
@@ -24,7 +24,9 @@ from vlmvac.sources.world.sprites import (
     rect,
     shade,
     side_for,
+    specks,
 )
+from vlmvac.sources.world.tables import palettes
 
 COMMON = ("crumbs", "NONE", "sprinkles")
 CATEGORIES = (
@@ -43,6 +45,7 @@ CATEGORIES = (
 )
 SUCK_CATEGORIES = ("crumbs", "sprinkles", "NONE")
 ACTION = {c: ("suck" if c in SUCK_CATEGORIES else "avoid") for c in CATEGORIES}
+LEGO, SOCK, CRUMB, SPRINKLE = palettes("paper", "lego", "sock", "crumb", "sprinkle")
 
 
 # ---- avoid items: each drawer gets the size L of the item's longest side in pixels ----
@@ -109,7 +112,7 @@ def _paperclip(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-def _usb(rng: np.random.Generator, s: int) -> Sprite:
+def _usb_drive(rng: np.random.Generator, s: int) -> Sprite:
     """A small plastic body with a metal plug and its two contact holes."""
     length = s * rng.uniform(0.13, 0.2)
     cv = Canvas(side_for(length))
@@ -138,17 +141,6 @@ def _usb(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-LEGO = [
-    (200, 30, 30),
-    (245, 200, 20),
-    (20, 90, 190),
-    (30, 150, 60),
-    (240, 240, 240),
-    (30, 30, 30),
-    (250, 120, 20),
-]
-
-
 def _lego(rng: np.random.Generator, s: int) -> Sprite:
     """A coloured brick seen from above: studs with highlights, a darker side face."""
     nx, ny = pick(rng, [(4, 2), (2, 2), (3, 2), (2, 1), (4, 1), (3, 1)])
@@ -170,7 +162,7 @@ def _lego(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite()
 
 
-def _puzzle(rng: np.random.Generator, s: int) -> Sprite:
+def _puzzle_piece(rng: np.random.Generator, s: int) -> Sprite:
     """A square body with knobs and sockets, a printed colour pattern and a cardboard edge."""
     size = s * rng.uniform(0.085, 0.13)
     cv = Canvas(side_for(size * 1.7))
@@ -181,25 +173,16 @@ def _puzzle(rng: np.random.Generator, s: int) -> Sprite:
     kinds = rng.integers(0, 3, 4)  # 0 flat, 1 knob out, 2 socket in
     if not (kinds == 1).any():
         kinds[int(rng.integers(4))] = 1
-    for (dx, dy), k in zip(sides, kinds, strict=True):
-        if k == 1:
-            cv.circle(
-                dx * (half + knob * 0.7),
-                dy * (half + knob * 0.7),
-                knob * 1.05,
-                clamp_color(base * 0.7),
-            )
+
+    def knobs(r: float, color, mask: bool = True) -> None:
+        for (dx, dy), k in zip(sides, kinds, strict=True):
+            if k == 1:
+                cv.circle(dx * (half + knob * 0.7), dy * (half + knob * 0.7), r, color, mask)
+
+    knobs(knob * 1.05, clamp_color(base * 0.7))
     inner = base * 1.0
     cv.poly(rect(-half + 1, -half + 1, half - 1, half - 1), clamp_color(inner), mask=False)
-    for (dx, dy), k in zip(sides, kinds, strict=True):
-        if k == 1:
-            cv.circle(
-                dx * (half + knob * 0.7),
-                dy * (half + knob * 0.7),
-                knob * 0.85,
-                clamp_color(inner),
-                mask=False,
-            )
+    knobs(knob * 0.85, clamp_color(inner), mask=False)
     # A patch of the printed picture: one or two soft colour areas.
     for _ in range(int(rng.integers(1, 3))):
         blob = np.clip(base + rng.uniform(-70, 70, 3), 0, 255)
@@ -222,17 +205,6 @@ def _puzzle(rng: np.random.Generator, s: int) -> Sprite:
     edge = cv2.erode(cv.mask, np.ones((3, 3), np.uint8))
     sp.layer[(cv.mask > 0) & (edge < 128)] *= 0.55
     return sp
-
-
-SOCK = [
-    (235, 235, 232),
-    (40, 40, 46),
-    (140, 140, 146),
-    (30, 45, 100),
-    (190, 40, 50),
-    (230, 140, 170),
-    (90, 140, 80),
-]
 
 
 def _socks(rng: np.random.Generator, s: int) -> Sprite:
@@ -259,7 +231,7 @@ def _socks(rng: np.random.Generator, s: int) -> Sprite:
     return cv.sprite(soft=0.35)
 
 
-def _feces(rng: np.random.Generator, s: int) -> Sprite:
+def _pet_feces(rng: np.random.Generator, s: int) -> Sprite:
     """A brown lumpy coil: a bent log of overlapping lumps, darker creases, a moist sheen."""
     length = s * rng.uniform(0.12, 0.2)
     cv = Canvas(side_for(length))
@@ -325,33 +297,11 @@ def _chair_leg(rng: np.random.Generator, s: int) -> Sprite:
 
 # ---- suck categories: full-frame sprites ----
 
-CRUMB = [(196, 158, 100), (170, 120, 70), (210, 180, 130), (140, 95, 55)]
-SPRINKLE = [
-    (240, 80, 150),
-    (250, 220, 40),
-    (60, 190, 80),
-    (60, 140, 240),
-    (250, 250, 250),
-    (250, 130, 30),
-    (200, 40, 40),
-    (150, 70, 200),
-]
-
 
 def _crumbs(rng: np.random.Generator, s: int) -> Sprite:
     """Many small irregular tan specks in one or two patches."""
-    cv = Canvas(s)
-    n, k = int(rng.integers(25, 70)), 5
-    centres = patch_points(rng, s, n, rng.uniform(0.06, 0.12))
-    r = s * rng.uniform(0.006, 0.016, (n, 1))
-    ang = np.sort(rng.uniform(0, 2 * np.pi, (n, k)), axis=1)
-    rad = r * rng.uniform(0.5, 1.3, (n, k))
-    pts = centres[:, None, :] + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
-    polys = list(np.round((pts + cv.c) * ONE).astype(np.int32))
-    for p, col in zip(polys, colours(rng, CRUMB, n, 15).tolist(), strict=True):
-        cv2.fillPoly(cv.layer, [p], col, AA, SHIFT)
-    cv2.fillPoly(cv.mask, polys, 255, AA, SHIFT)
-    return cv.sprite()
+    n = int(rng.integers(25, 70))
+    return specks(rng, s, CRUMB, n, (0.006, 0.016), amount=15, lobes=(0.5, 1.3)).sprite()
 
 
 def _sprinkles(rng: np.random.Generator, s: int) -> Sprite:
@@ -375,20 +325,7 @@ def _none(rng: np.random.Generator, s: int) -> Sprite:
     return Sprite(np.zeros((s, s, 3), np.float32), np.zeros((s, s), np.float32))
 
 
-DRAWERS: dict[str, Callable[[np.random.Generator, int], Sprite]] = {
-    "crumbs": _crumbs,
-    "sprinkles": _sprinkles,
-    "NONE": _none,
-    "pet feces": _feces,
-    "ring": _ring,
-    "chair leg": _chair_leg,
-    "socks": _socks,
-    "puzzle piece": _puzzle,
-    "paperclip": _paperclip,
-    "USB drive": _usb,
-    "nails": _nails,
-    "lego": _lego,
-}
+DRAWERS: Registry[Drawer] = Registry.of_functions("paper-world drawer", CATEGORIES, globals())
 FULL_FRAME = frozenset(
     {"crumbs", "sprinkles", "NONE", "chair leg"}
 )  # drawn on a frame-sized canvas
