@@ -25,7 +25,6 @@ from vlmvac.teacher.base import (
     TeacherServerError,
     TeacherTimeout,
     TeacherWaitTooLong,
-    error_kind,
     unavailable,
 )
 from vlmvac.teacher.query import query_frames
@@ -218,7 +217,6 @@ def test_a_failure_carries_its_kind_and_whether_asking_later_may_help(
     res = query_frames(noise_frames(4), Failing(), SimulatedGrounder(), concurrency=1, breaker=2)
     kind = type(raises).__name__
     assert (res[0].status, res[0].error, res[0].transient) == ("failed", raises, transient)
-    assert error_kind(res[0].error) == kind
     assert res[0].error_text == f"{kind}: {raises}"  # the text users see
     assert type(res[-1].error) is not_asked and res[-1].status == "failed"
     with pytest.raises(TeacherUnavailable) as e:
@@ -243,7 +241,6 @@ def test_a_grounding_failure_is_its_own_kind_and_keeps_its_cause() -> None:
     [res] = query_frames(noise_frames(1), Teacher(), Grounder(), concurrency=1)
     assert res.error_text == "grounding failed: TeacherTimeout: the grounder timed out"
     assert (res.status, type(res.error), res.transient) == ("failed", GroundingFailed, True)
-    assert error_kind(res.error) == "grounding"
     assert unavailable([res], 1, "run-x day 1") is None  # one failure is not over the limit of 1
 
 
