@@ -21,6 +21,21 @@ import flows  # noqa: E402, F401
 pytest_plugins = ["fixtures.faults"]
 
 
+# Each test may start a Prefect server, Dask workers or a CLI subprocess of its own: past 4
+# workers a machine runs out of memory before it runs out of cores.
+MAX_WORKERS = 4
+
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """`-n auto`'s workers: this machine's cores (those this process may use), at most 4; none
+    (one process) for a run of named test files, which starting workers would only slow."""
+    if config.args and all(not Path(a.split("::")[0]).is_dir() for a in config.args):
+        return 0
+    from vlmvac.student.cores import cpu_cores
+
+    return max(1, min(MAX_WORKERS, cpu_cores()))
+
+
 def pytest_unconfigure(config) -> None:
     """Stop the temporary Prefect servers in-process CLI calls left running, while their logger
     still has a console: at exit each logs its stop to pytest's closed capture (a traceback)."""
