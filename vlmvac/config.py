@@ -70,7 +70,10 @@ class RunConfig:
         "balanced (equal per teacher-named item and floor), vision-replay (k-means on image "
         "features); candidates to beat random (docs/results.md): replay-sqrt (cluster shares by "
         "the square root of their size), replay-strata (shares by size, at least 5 each), "
-        "replay-rainbow (each cluster spread over the student's uncertainty)",
+        "replay-rainbow (each cluster spread over the student's uncertainty), replay-reservoir "
+        "(each cluster's frames with the smallest fixed random keys, so picks keep their place), "
+        "replay-auto (the number of clusters by silhouette) and replay-rare (shares by size, a "
+        "cluster seen on at most 2 days the equal share)",
     )
     seed: int = opt(0, "world and model seed", ge=0, le=INT64_MAX)
     days: int = opt(9, "virtual days to run", ge=1, le=MAX_DAYS, results=False)

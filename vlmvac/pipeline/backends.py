@@ -30,6 +30,7 @@ from vlmvac.embed.image import ColourTextureFeatures, StudentFeatures
 from vlmvac.pool import Pool
 from vlmvac.registry import Registry, builds
 from vlmvac.replay import (
+    RARE_DAYS,
     BalancedReplay,
     ClusterReplay,
     CumulativeLearning,
@@ -146,7 +147,20 @@ STRATEGIES: Registry[Callable[[RunConfig], Strategy]] = Registry(
             floor=5,
         ),
         "replay-rainbow": lambda cfg: ClusterReplay(
-            cfg.buffer_size, cfg.n_clusters, name="replay-rainbow", spread=True
+            cfg.buffer_size, cfg.n_clusters, name="replay-rainbow", within="uncertainty"
+        ),
+        "replay-reservoir": lambda cfg: ClusterReplay(
+            cfg.buffer_size, cfg.n_clusters, name="replay-reservoir", within="reservoir"
+        ),
+        "replay-auto": lambda cfg: ClusterReplay(
+            cfg.buffer_size, name="replay-auto", auto_clusters=True
+        ),
+        "replay-rare": lambda cfg: ClusterReplay(
+            cfg.buffer_size,
+            cfg.n_clusters,
+            name="replay-rare",
+            allocation="proportional",
+            rare_days=RARE_DAYS,
         ),
     },
 )

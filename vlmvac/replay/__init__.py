@@ -5,6 +5,12 @@ replay-sqrt    the same clusters, each given a share of the buffer by the square
 replay-strata  the same clusters as strata of a random draw: shares by size, at least a few each
 replay-rainbow the paper's clusters and shares, each cluster's frames spread over the gating
                student's uncertainty (Rainbow Memory), not drawn at random
+replay-reservoir the paper's clusters and shares, each cluster's frames those with the smallest
+               fixed random key (a reservoir per cluster: last night's picks keep their place)
+replay-auto    the paper's replay with the number of clusters chosen from the answers
+               (the best silhouette of AUTO_CLUSTERS)
+replay-rare    shares by size, and a cluster seen on at most RARE_DAYS days gets the paper's
+               equal share (a rare item from one room on one day keeps its place)
 vision-replay  the same over image features (the paper's vision baseline)
 random         a uniform draw from everything queried so far, same buffer size
 balanced       an equal draw per teacher-named (item, floor)
@@ -14,6 +20,7 @@ cumulative     every queried frame so far, from the base model
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -99,10 +106,11 @@ ALLOCATIONS = ("balanced", "sqrt", "proportional")
 
 
 def allocate(
-    sizes: np.ndarray, buffer_size: int, rule: str = "balanced", floor: int = 1
+    sizes: np.ndarray, buffer_size: int, rule: str = "balanced", floor: int | np.ndarray = 1
 ) -> np.ndarray:
     """How many of each group's `sizes` members the buffer takes: shares by `rule` (equal, by
-    the square root of the size, or by the size), at least `floor` of each (capped by its size),
+    the square root of the size, or by the size), at least `floor` of each (one for all, or one
+    per group; capped by its size),
     never more than a group has, summing to min(buffer_size, sizes.sum()) (largest remainders;
     a group's unused share goes to the others)."""
     sizes = np.asarray(sizes, np.int64)
@@ -139,16 +147,33 @@ def spread_pick(order_key: np.ndarray, n: int) -> np.ndarray:
     return np.sort(ranked[at])
 
 
+def reservoir_keys(frame_ids: list[str], seed: int) -> np.ndarray:
+    """A fixed uniform key in [0, 1) per frame and seed: the frames of a group with the smallest
+    keys are a uniform sample of it that a new frame changes only by displacing one (bottom-k
+    sampling, the reservoir's draw without its state)."""
+    digest = (hashlib.blake2b(f"{seed}:{f}".encode(), digest_size=8).digest() for f in frame_ids)
+    return np.fromiter((int.from_bytes(d, "big") / 2.0**64 for d in digest), np.float64)
+
+
+WITHIN = ("random", "uncertainty", "reservoir")
+
+
 def cluster_sample(
     labels: np.ndarray,
     buffer_size: int,
     seed: int,
     rule: str = "balanced",
-    floor: int = 1,
-    uncertainty: np.ndarray | None = None,
+    floor: int | np.ndarray = 1,
+    order: np.ndarray | None = None,
+    within: str = "random",
 ) -> np.ndarray:
-    """Indices drawn per cluster in `labels` by `allocate`'s shares: at random within a cluster,
-    or spread over `uncertainty` where it is given."""
+    """Indices drawn per cluster in `labels` by `allocate`'s shares (`floor`: per cluster id in
+    sorted order, or one for all); within a cluster at random, spread over `order` (the
+    frames' uncertainty), or the smallest of `order` (their reservoir keys)."""
+    if within not in WITHIN:
+        raise ValueError(f"unknown draw within a cluster {within!r}; choose from {WITHIN}")
+    if within != "random" and order is None:
+        raise ValueError(f"a {within} draw within clusters needs each frame's key")
     rng = np.random.default_rng(seed)
     ids = np.unique(labels)
     members = [np.flatnonzero(labels == g) for g in ids]
@@ -157,17 +182,51 @@ def cluster_sample(
     for m, k in zip(members, counts):
         if k == 0:
             continue
-        if uncertainty is None:
+        if within == "random":
             picked.append(rng.choice(m, size=int(k), replace=False))
+        elif within == "uncertainty":
+            picked.append(m[spread_pick(order[m], int(k))])
         else:
-            picked.append(m[spread_pick(uncertainty[m], int(k))])
+            picked.append(m[np.argsort(order[m], kind="stable")[: int(k)]])
     return np.sort(np.concatenate(picked)) if picked else np.zeros((0,), np.int64)
+
+
+# The cluster counts `replay-auto` chooses among, and the rows its silhouette is scored on.
+AUTO_CLUSTERS = (5, 10, 15, 20, 30, 40)
+SILHOUETTE_ROWS = 2000
+
+
+def auto_clusters(x: np.ndarray, seed: int, ks: tuple[int, ...] = AUTO_CLUSTERS) -> np.ndarray:
+    """`kmeans_labels` at the k of `ks` whose clusters have the best silhouette (Rousseeuw 1987)
+    over the distinct rows (a sample of SILHOUETTE_ROWS); one cluster when no k fits."""
+    from sklearn.metrics import silhouette_score
+
+    x = np.asarray(x)
+    rows, first = np.unique(x, axis=0, return_index=True)
+    sample = np.random.default_rng(seed).permutation(len(rows))[:SILHOUETTE_ROWS]
+    best, best_score = np.zeros(len(x), np.int64), -np.inf
+    for k in ks:
+        if k >= len(rows):
+            break
+        labels = kmeans_labels(x, k, seed)
+        on_rows = labels[first][sample]
+        if len(np.unique(on_rows)) < 2:
+            continue
+        score = silhouette_score(rows[sample], on_rows, random_state=seed)
+        if score > best_score:
+            best, best_score = labels, score
+    return best
+
+
+RARE_DAYS = 2  # replay-rare: a cluster whose frames come from at most this many days is rare
 
 
 @dataclass
 class ClusterReplay:
     """The paper's replay: k-means over features, a balanced draw per cluster; or, by its
-    settings, shares by size (`allocation`) and frames spread over uncertainty (`spread`)."""
+    settings, the number of clusters from the data (`auto_clusters`), shares by size
+    (`allocation`), rare clusters' equal shares kept (`rare_days`), and the draw within a
+    cluster (`within`: random, spread over uncertainty, or a reservoir)."""
 
     buffer_size: int = 300
     n_clusters: int = 20
@@ -176,26 +235,43 @@ class ClusterReplay:
     warm_start: bool = True
     allocation: str = "balanced"  # ALLOCATIONS
     floor: int = 1  # at least this many of each cluster (its size, if smaller)
-    spread: bool = False  # within a cluster: over the gating student's uncertainty, not random
+    within: str = "random"  # WITHIN
+    auto_clusters: bool = False  # n_clusters chosen by silhouette from AUTO_CLUSTERS
+    rare_days: int = 0  # clusters seen on at most this many days keep the equal share (0: off)
 
     @property
     def needs_uncertainty(self) -> bool:
         """Whether `select` reads `Candidates.uncertainty`."""
-        return self.spread
+        return self.within == "uncertainty"
 
     def select(self, cands: Candidates, day: int, seed: int) -> Selection:
         if len(cands) == 0:
             return Selection(np.zeros((0,), np.int64), np.zeros((0,), np.int64))
-        labels = kmeans_labels(cands.features, self.n_clusters, seed + day)
-        if self.allocation == "balanced" and self.floor == 1 and not self.spread:
-            index = balanced_sample(labels, self.buffer_size, seed * 1000 + day)  # the paper's
+        if self.auto_clusters:
+            labels = auto_clusters(cands.features, seed + day)
         else:
-            unsure = cands.uncertainty if self.spread else None
-            if self.spread and unsure is None:
+            labels = kmeans_labels(cands.features, self.n_clusters, seed + day)
+        draw = seed * 1000 + day
+        plain = self.allocation == "balanced" and self.floor == 1 and not self.rare_days
+        if plain and self.within == "random":  # the paper's
+            index = balanced_sample(labels, self.buffer_size, draw)
+            return Selection(index, labels[index])
+        order = None
+        if self.within == "uncertainty":
+            order = cands.uncertainty
+            if order is None:
                 raise ValueError(f"{self.name} needs the candidates' uncertainty")
-            index = cluster_sample(
-                labels, self.buffer_size, seed * 1000 + day, self.allocation, self.floor, unsure
-            )
+        elif self.within == "reservoir":
+            order = reservoir_keys(cands.frame_id, seed)
+        floor: int | np.ndarray = self.floor
+        if self.rare_days:
+            ids = np.unique(labels)
+            days = np.array([len(np.unique(cands.day[labels == g])) for g in ids])
+            equal = max(1, self.buffer_size // len(ids))
+            floor = np.where(days <= self.rare_days, equal, self.floor)
+        index = cluster_sample(
+            labels, self.buffer_size, draw, self.allocation, floor, order, self.within
+        )
         return Selection(index, labels[index])
 
 
