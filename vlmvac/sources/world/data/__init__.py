@@ -1,0 +1,1 @@
+"""The synthetic worlds' data tables (JSON), read by `vlmvac.sources.world.tables`."""
