@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--days", default="30")
     p.add_argument("--epochs", default="12")
     args, rest = p.parse_known_args(argv)
+    rest = [a for a in rest if a != "--"]  # `-- --teacher-profile ...`: reproduce's own options
     if args.from_json:
         print(markdown(last_json(args.from_json.read_text())))
         return 0
