@@ -15,7 +15,7 @@ GROUPED = {
     "teacher_base_url": ("endpoint", "base_url"),
     "teacher_timeout_s": ("endpoint", "timeout_s"),
     "teacher_api_key_secret": ("endpoint", "api_key_secret"),
-    "embedder_model": ("endpoint", "embedder_model"),
+    "embedder_model": ("embedding", "model"),
     "teacher_error_rate": ("simulated", "error_rate"),
     "teacher_profile": ("simulated", "profile"),
     "teacher_error_scale": ("simulated", "error_scale"),
@@ -29,7 +29,8 @@ GROUPED = {
 def test_each_backend_setting_is_an_option_of_its_group() -> None:
     opts = run_options()
     assert {name: (where, f.name) for name, (where, f) in opts.items() if where} == GROUPED
-    assert not {"endpoint", "simulated", "grounding", "yolo"} & set(opts)  # groups are no option
+    groups = {"endpoint", "simulated", "grounding", "embedding", "yolo"}
+    assert not groups & set(opts)  # a group is no option
 
 
 def test_a_flat_config_as_older_runs_stored_it_reads_into_the_groups(tmp_path) -> None:

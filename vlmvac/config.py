@@ -25,6 +25,7 @@ from vlmvac.fieldcheck import INT64_MAX, ConfigError, check_field
 from vlmvac.settings import (
     HOUR,
     WEEK,
+    EmbedderSettings,
     EndpointSettings,
     GrounderSettings,
     Settings,
@@ -220,6 +221,7 @@ class RunConfig:
         "answer embeddings: minilm (all-MiniLM-L6-v2, bundled), tfidf (model-free) or openai "
         "(OpenAI embeddings via --teacher-base-url's endpoint, cached)",
     )
+    embedding: EmbedderSettings = group(EmbedderSettings, "the embedders")
     image_features: str = opt(
         "colour", "image features that vision-replay clusters: colour, student"
     )

@@ -76,11 +76,6 @@ class EndpointSettings(Settings):
     api_key_secret: str | None = opt(
         None, "name of a Prefect Secret block holding the API key (for deployments)", results=False
     )
-    embedder_model: str = opt(
-        "text-embedding-3-small",
-        "model for --embedder openai (text-embedding-3-small, text-embedding-ada-002)",
-        option="embedder_model",
-    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -94,6 +89,18 @@ class EndpointSettings(Settings):
                 f"bad Secret block name '{escape_controls(secret)}': Prefect's block names hold "
                 "lowercase letters, digits and '-' only",
             )
+
+
+@dataclass(frozen=True)
+class EmbedderSettings(Settings):
+    """The embedders' own settings: the openai embedder's model (at the endpoint's URL)."""
+
+    PREFIX: ClassVar[str] = "embedder_"
+
+    model: str = opt(
+        "text-embedding-3-small",
+        "model for --embedder openai (text-embedding-3-small, text-embedding-ada-002)",
+    )
 
 
 @dataclass(frozen=True)

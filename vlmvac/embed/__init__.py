@@ -196,7 +196,7 @@ class OpenAIEmbedder:
     def options(cfg: RunConfig) -> dict[str, Any]:
         """The run's model at the teacher's endpoint, cached under the storage root."""
         return {
-            "model": cfg.endpoint.embedder_model,
+            "model": cfg.embedding.model,
             "base_url": cfg.endpoint.base_url,
             "cache_dir": str(cfg.storage / "embed_cache"),
             "timeout_s": cfg.endpoint.timeout_s,
