@@ -64,6 +64,7 @@ def markdown(out: dict) -> str:
     lines += [f"- {p['words']}" for p in out.get("paired_holdout", {}).values()]
     lines += ["", "Paired over seeds, revisit days:"]
     lines += [f"- {p['words']}" for p in back.get("paired", {}).values()]
+    lines += versus_table(out.get("versus_baseline", {}), back.get("versus_baseline", {}), days)
     for key, title in (("by_size", "size class"), ("by_floor", "floor")):
         for scope, table in ((f"days {days[0]}-{days[1]}", out.get(key, {})),
                              ("revisit days", back.get(key, {}))):  # fmt: skip
@@ -80,6 +81,25 @@ def markdown(out: dict) -> str:
         if len(out.get(key, {})) > 1:
             lines += ["", f"{key}: {json.dumps(out[key])}"]
     return "\n".join(lines)
+
+
+def versus_table(whole: dict, back: dict, days: list[int]) -> list[str]:
+    """Each method minus the baseline (random), paired over seeds, on every eval day and on the
+    revisit days: what the study's rule reads."""
+    if not whole:
+        return []
+    lines = ["", "Each method - random, paired over seeds (95% interval):", ""]
+    lines += [f"| method | days {days[0]}-{days[1]} | revisit days | seeds |", "|---|---|---|---|"]
+
+    def cell(p: dict | None) -> str:
+        if not p:
+            return "-"
+        ci = "" if p.get("lo") is None else f" ({p['lo']:+.3f} to {p['hi']:+.3f})"
+        return f"{p['diff']:+.3f}{ci}"
+
+    for m, p in whole.items():
+        lines.append(f"| {m} | {cell(p)} | {cell(back.get(m))} | {p['n']} |")
+    return lines
 
 
 def rare_table(rare: dict, days: list[int]) -> list[str]:

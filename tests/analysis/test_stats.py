@@ -11,6 +11,7 @@ from vlmvac.analysis.stats import (
     detections_of,
     paired_against,
     paired_difference,
+    paired_over,
     revisits,
     run_scored,
     scored_rows,
@@ -137,6 +138,15 @@ def test_paired_against_the_reference_method():
     assert set(out) == {"random"}  # naive shares no seed with replay: no pair
     assert out["random"]["diff"] == pytest.approx(0.2) and out["random"]["n"] == 2
     assert "replay" in out["random"]["words"]
+
+
+def test_paired_over_the_baseline_is_each_method_minus_it():
+    per = {"replay": {0: 0.5, 1: 0.7}, "random": {0: 0.4, 1: 0.4}, "replay-rare": {0: 0.3, 1: 0.5}}
+    out = paired_over(per)
+    assert set(out) == {"replay", "replay-rare"}
+    assert out["replay"]["diff"] == pytest.approx(0.2)
+    assert out["replay-rare"]["diff"] == pytest.approx(0.0) and "tie" in out["replay-rare"]["words"]
+    assert paired_over({"replay": {0: 0.5}}) == {}  # no baseline: nothing to pair
 
 
 def test_buffer_size_plot_is_written(tmp_path):

@@ -130,6 +130,7 @@ def test_reproduce_in_the_large_world_pairs_methods_and_sweeps_buffers(tmp_path,
     assert out["revisit"]["days"] == {"0": 0, "1": 0} and out["revisit"]["paired"] == {}
     assert out["buffer_sizes_revisit"]["8"] == {"replay": None, "naive": None}
     assert set(out["methods"]) == {"replay", "naive"} and set(out["paired"]) == {"naive"}
+    assert out["versus_baseline"] == {} == out["revisit"]["versus_baseline"]  # no random run
     for p in out["paired"].values():
         assert p["n"] == 2 and p["lo"] <= p["diff"] <= p["hi"] and "replay" in p["words"]
     assert set(out["by_size"]) <= {"small", "large"} and out["by_size"]

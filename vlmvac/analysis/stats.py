@@ -233,6 +233,17 @@ def paired_against(per: Mapping[str, Mapping[int, float]], reference: str = "rep
     return out
 
 
+def paired_over(per: Mapping[str, Mapping[int, float]], baseline: str = "random") -> dict:
+    """Each other method - the baseline over seeds: {method: {diff, lo, hi, n, words}}."""
+    out = {}
+    if per.get(baseline):
+        for m, v in per.items():
+            if m != baseline and set(v) & set(per[baseline]):
+                p = paired_difference(v, per[baseline])
+                out[m] = {**p.as_json(), "words": p.words(m, baseline)}
+    return out
+
+
 def compare(
     storage: StoragePath | str,
     runs: Sequence,
@@ -240,8 +251,10 @@ def compare(
     reference: str = "replay",
     metrics: Sequence[Mapping] | None = None,
     holdout: Sequence[Mapping] | None = None,
+    baseline: str = "random",
 ) -> dict:
-    """`paired` (reference - each other method, over seeds), `by_size` and `by_floor` (F1 per
+    """`paired` (reference - each other method, over seeds), `versus_baseline` (each other
+    method - the baseline, what a candidate must beat), `by_size` and `by_floor` (F1 per
     group and method, mean over seeds) of `runs` (RunConfigs, one per method and seed) on
     `days`, and the same on the revisit days alone (`revisit`: a room the run had seen before,
     where a buffer can help; a first visit scores what the base and the other rooms taught);
@@ -293,6 +306,7 @@ def compare(
         "f1": over_seeds(per_back),
         "f1_first_visits": over_seeds({m: seed_means(first, m, days) for m in methods}),
         "paired": paired_against(per_back, reference),
+        "versus_baseline": paired_over(per_back, baseline),
         "by_size": means(sizes_back),
         "by_floor": means(floors_back),
     }
@@ -304,6 +318,7 @@ def compare(
             held.setdefault(c.method, {})[c.seed] = cl[c.run_id]["average_accuracy"]
     return {
         "paired": paired_against(per, reference),
+        "versus_baseline": paired_over(per, baseline),
         # the last night's student on held-out frames of every room seen (forgetting's view)
         "paired_holdout": paired_against(held, reference),
         "by_size": means(sizes),
