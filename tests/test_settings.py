@@ -52,6 +52,8 @@ def test_groups_may_be_given_nested_or_as_objects(tmp_path) -> None:
     # a flat key beside its nested group: the flat option wins, as the CLI's flag would
     both = RunConfig.from_dict({"simulated": {"profile": "paper"}, "teacher_profile": "oracle"})
     assert both.simulated.profile == "oracle"
+    with pytest.raises(TypeError, match="must be a SimulatedSettings, got a YoloSettings"):
+        RunConfig(storage=tmp_path, simulated=YoloSettings())
 
 
 def test_a_group_is_frozen_so_copies_of_a_config_never_share_a_change(tmp_path) -> None:

@@ -319,6 +319,9 @@ class RunConfig:
             kind = f.metadata.get("group")
             if kind is not None and isinstance(getattr(self, f.name), dict):
                 setattr(self, f.name, kind(**getattr(self, f.name)))
+            if kind is not None and not isinstance(getattr(self, f.name), kind):
+                got = type(getattr(self, f.name)).__name__
+                raise TypeError(f"RunConfig.{f.name} must be a {kind.__name__}, got a {got}")
         if not self.run_id:
             self.run_id = f"{self.method}-s{self.seed}"
             if self.world != DEFAULT_WORLD:  # never the same run as the default world's
