@@ -403,10 +403,13 @@ def run_options() -> dict[str, tuple[str | None, Field]]:
 @cache
 def option_hints() -> dict[str, Any]:
     """Each option's type hint, as `typing.get_type_hints` gives it."""
+    owners: dict[str | None, dict[str, Any]] = {}  # each class's hints, evaluated once
     hints: dict[str, Any] = {}
     for name, (where, f) in run_options().items():
-        owner = RunConfig if where is None else options_group(where)
-        hints[name] = typing.get_type_hints(owner)[f.name]
+        if where not in owners:
+            owner = RunConfig if where is None else options_group(where)
+            owners[where] = typing.get_type_hints(owner)
+        hints[name] = owners[where][f.name]
     return hints
 
 
