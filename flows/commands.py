@@ -182,8 +182,11 @@ def cmd_pretrain(args: argparse.Namespace) -> int:
 def cmd_day(args: argparse.Namespace) -> int:
     """vlmvac day: one operating day of one run as a Prefect flow."""
     from .day import day_flow
+    from .progress import Progress
 
-    row = day_flow(args.config.to_dict(), args.day)
+    _base_first(args)
+    bars = Progress(bars=getattr(args, "progress", False))  # the teacher's and the fit's
+    row = day_flow(args.config.to_dict(), args.day, progress=bars)
     keys = ("run_id", "day", "f1", "queries", "failed", "frames", "train_samples", "energy_j")
     print({k: row[k] for k in (*keys, "energy_source")})
     return _not_done([row])

@@ -210,7 +210,8 @@ class RunConfig:
     )
     calibration: str = opt(
         "anchored",
-        "built-in student: what its confidences are calibrated to (docs/teacher.md): anchored "
+        "the student (built-in or yolov8n): what its confidences are calibrated to "
+        "(docs/teacher.md): anchored "
         "(through the labels' noise, estimated where the student is surest, so 0.9 means 90% "
         "right) or labels (the teacher's labels as they are, so 0.9 means 90% of them agree)",
         choices=("labels", "anchored"),

@@ -234,7 +234,9 @@ def test_familiarity_gate_with_yolo(tmp_path: Path) -> None:
     from vlmvac.pipeline.day import Day
 
     torch.set_num_threads(1)
-    cfg = tiny_config(tmp_path, student="yolov8n", image_size=64, holdout_frames=0)
+    # from the yaml: a base pretrained on 24 frames for 2 steps has features that tell no floor
+    # apart (the real base's do: docs/real-teachers.md)
+    cfg = tiny_config(tmp_path, student="yolov8n", image_size=64, holdout_frames=0, base="scratch")
     assert cfg.ood_gate == "familiarity"
     with no_network() as attempts:
         Day.run(cfg, 1)

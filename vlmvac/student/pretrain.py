@@ -260,9 +260,11 @@ def ensure_base(
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
+        held = info.get("heldout")
+        scored = f"; F1 {held['f1']:.3f} on {held['frames']} held-out frames" if held else ""
         log(
             f"base {path.name}: {info['seconds']:.0f} s, {info['energy_j']:.0f} J "
-            f"({info['energy_source']}), reported once and never in a day's energy"
+            f"({info['energy_source']}), reported once and never in a day's energy{scored}"
         )
     return path
 

@@ -19,9 +19,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from vlmvac.metrics.detection import match_boxes
+from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
 from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.train import TrainStats
-from vlmvac.student.yolo_ckpt import read_familiarity, save_unfitted, write_familiarity
+from vlmvac.student.yolo_ckpt import read_extras, save_unfitted, write_extras
 from vlmvac.student.yolo_recipe import recipe_overrides
 from vlmvac.student.yolo_setup import INSTALL_HINT, import_ultralytics, torch_globals
 from vlmvac.tools.export import export_yolo
@@ -37,6 +39,16 @@ MIN_CONF = 0.01  # confidence floor of predict: the gate and F1 look at much hig
 # Backbone stages pooled for the familiarity bank: the C2f outputs at strides 8 and 16 and SPPF at
 # 32 (yolov8n.yaml's layers 4, 6 and 9), as the built-in student pools its s4, s8 and s16.
 FEATURE_LAYERS = (4, 6, 9)
+CALIBRATIONS = ("labels", "anchored", "none")  # none: ultralytics' raw scores
+CALIB_FRACTION, MIN_CALIB_FRAMES = 0.2, 40  # as the built-in student samples its own
+# Calibration fits the boxes ultralytics itself would report (its predict conf, 0.25): the many
+# hopeless ones below would pull the map's slope and leave it underconfident near 0.9.
+CALIB_FLOOR = 0.25
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, np.float64), 1e-6, 1 - 1e-6)
+    return np.log(p / (1 - p))
 
 
 class YoloStudent(FamiliarDetector):
@@ -54,6 +66,7 @@ class YoloStudent(FamiliarDetector):
         batch_size: int = 16,
         warn_random_init: bool = True,
         recipe: str = "ultralytics",
+        calibration: str = "anchored",
     ):
         if image_size % 32:
             raise ValueError(
@@ -65,6 +78,11 @@ class YoloStudent(FamiliarDetector):
         self.batch_size = batch_size
         recipe_overrides(recipe, batch_size)  # an unknown name fails here, not at night
         self.recipe = recipe
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}")
+        self.calibration = calibration
+        # class index -> Platt map of the raw score's logit; empty: the raw scores stand
+        self.calibrated: dict[int, Platt] = {}
         self._dir = Path(tempfile.mkdtemp(prefix="vlmvac-yolo-"))
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._dir, ignore_errors=True)
         self._weights: Path | None = None  # the .pt behind self.model (None: built from yaml)
@@ -83,7 +101,7 @@ class YoloStudent(FamiliarDetector):
                 # ultralytics would otherwise try to download a missing name like yolov8n.pt
                 raise FileNotFoundError(f"YOLO weights not found: {self._weights}")
             self.model = self._load_pt(self._weights)
-            self.familiarity = read_familiarity(self._weights)
+            self.familiarity, self.calibrated = read_extras(self._weights)
 
     @staticmethod
     def _from_yaml(image_size: int) -> Any:
@@ -153,7 +171,7 @@ class YoloStudent(FamiliarDetector):
         path = self._dir / f"head-{time.time_ns()}.pt"
         save_unfitted(yolo, path)
         self._weights = path
-        self.familiarity = None
+        self.familiarity, self.calibrated = None, {}
         return self._load_pt(path)
 
     @property
@@ -166,9 +184,10 @@ class YoloStudent(FamiliarDetector):
         return self._predict(images, batch_size)[1]
 
     def _predict(
-        self, images: list[np.ndarray] | np.ndarray, batch_size: int
+        self, images: list[np.ndarray] | np.ndarray, batch_size: int, raw: bool = False
     ) -> tuple[list[Detections], np.ndarray]:
-        """Detections and pooled backbone features of each image, in one pass."""
+        """Detections (calibrated scores unless `raw`) and pooled backbone features of each
+        image, in one pass."""
         out: list[Detections] = []
         kw = dict(imgsz=self.image_size, conf=MIN_CONF, device=self.device, save=False)
         if self.model.predictor is None and len(images):
@@ -201,11 +220,13 @@ class YoloStudent(FamiliarDetector):
                         if b is None or len(b) == 0:
                             out.append(Detections.empty())
                             continue
+                        cls = b.cls.cpu().numpy().astype(np.int64)
+                        conf = b.conf.cpu().numpy().astype(np.float32)
                         out.append(
                             Detections(
                                 b.xyxy.cpu().numpy().astype(np.float32),
-                                b.conf.cpu().numpy().astype(np.float32),
-                                b.cls.cpu().numpy().astype(np.int64),
+                                conf if raw else self._calibrate_scores(conf, cls),
+                                cls,
                             )
                         )
         finally:
@@ -217,6 +238,44 @@ class YoloStudent(FamiliarDetector):
         # a warm-up forward (on GPUs) would come first: keep the images' own rows
         feats = np.concatenate([b[len(b) - len(out) :] for b in blocks], axis=1)
         return out, feats.astype(np.float32)
+
+    def _calibrate_scores(self, conf: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        out = conf.copy()
+        for c, platt in self.calibrated.items():
+            on = cls == c
+            if on.any():
+                out[on] = platt(_logit(conf[on]))
+        return out
+
+    def calibrate(self, images: Sequence[np.ndarray] | np.ndarray, labels: Sequence[Label]) -> None:
+        """Fit a Platt map per class so a box scored p is right about p of the time.
+
+        YOLOv8's class scores are trained towards each box's IoU with its truth (the
+        task-aligned assigner's targets), not towards the chance that the box is right: at
+        small image sizes, where few boxes reach IoU 0.9, a right box rarely scores 0.9. The
+        gate reads 0.9 as the built-in student's calibrated scores mean it.
+        """
+        if self.calibration == "none" or len(images) == 0:
+            self.calibrated = {}
+            return
+        dets, _ = self._predict(images, 64, raw=True)
+        scores: dict[int, list[np.ndarray]] = {}
+        right: dict[int, list[np.ndarray]] = {}
+        for d, lab in zip(dets, labels, strict=True):
+            ok = match_boxes(d.boxes, d.scores, d.classes, lab.boxes, lab.classes)
+            for c in np.unique(d.classes):
+                on = (d.classes == c) & (d.scores >= CALIB_FLOOR)
+                scores.setdefault(int(c), []).append(d.scores[on])
+                right.setdefault(int(c), []).append(ok[on])
+        self.calibrated = {}
+        for c in scores:
+            z, y = _logit(np.concatenate(scores[c])), np.concatenate(right[c])
+            if len(z) == 0:
+                continue
+            if self.calibration == "anchored":
+                self.calibrated[c] = fit_noisy_platt(z, y, anchor_reliability(z, y))
+            else:
+                self.calibrated[c] = fit_platt(z, y)
 
     def _runtime_net(self) -> Any:
         """The DetectionModel that predict runs (the predictor's copy, else our own)."""
@@ -233,7 +292,8 @@ class YoloStudent(FamiliarDetector):
         seed: int = 0,
         progress: bool = False,
     ) -> TrainStats:
-        """Fine-tune from the current weights, then refit the familiarity bank on these frames.
+        """Fine-tune from the current weights, then refit the familiarity bank on these frames
+        and the calibration on a sample of them (as the built-in student does).
 
         The first fit of a student built from the yaml starts from random init.
         """
@@ -246,7 +306,11 @@ class YoloStudent(FamiliarDetector):
             data = export_yolo(images, labels, Path(tmp) / "data")
             stats = self.train_on(data, n, epochs, max_seconds, seed, progress)
         self.familiarity = fit_familiarity(self.features(images), None, seed)
-        write_familiarity(self._weights, self.familiarity)
+        k = int(round(CALIB_FRACTION * n))
+        rng = np.random.default_rng([seed, 7])
+        idx = np.sort(rng.permutation(n)[:k]) if k >= MIN_CALIB_FRAMES else np.arange(n)
+        self.calibrate([images[i] for i in idx], [labels[i] for i in idx])
+        write_extras(self._weights, self.familiarity, self.calibrated)
         return stats
 
     def train_on(
@@ -257,10 +321,25 @@ class YoloStudent(FamiliarDetector):
         max_seconds: float | None = None,
         seed: int = 0,
         progress: bool = False,
+        overrides: dict | None = None,
     ) -> TrainStats:
-        """Train on a YOLO dataset (data.yaml of n frames, any classes) from the current weights."""
+        """Train on a YOLO dataset (data.yaml of n frames, any classes) from the current weights;
+        `overrides` are train() arguments over the recipe's."""
         counts = {"epochs": 0, "batches": 0, "in_epoch": 0}
         last_loss = [float("nan")]
+        bar = None
+        if progress:  # the built-in student's bar, not ultralytics' log lines
+            from tqdm.auto import tqdm
+
+            steps = epochs * -(-n // min(self.batch_size, n))
+            bar = tqdm(total=steps, desc="student fit", unit="step", leave=False)
+
+        threads = torch.get_num_threads()
+
+        def train_start(tr: Any) -> None:
+            # ultralytics' select_device sets torch to cpu_count - 1 threads (1 on 2 cores):
+            # train on the threads this run was given
+            torch.set_num_threads(threads)
 
         def epoch_start(tr: Any) -> None:
             counts["in_epoch"] = 0
@@ -268,6 +347,8 @@ class YoloStudent(FamiliarDetector):
         def batch_end(tr: Any) -> None:
             counts["batches"] += 1
             counts["in_epoch"] += 1
+            if bar is not None:
+                bar.update()
 
         def epoch_end(tr: Any) -> None:
             if counts["in_epoch"] >= len(tr.train_loader):
@@ -284,6 +365,7 @@ class YoloStudent(FamiliarDetector):
         with tempfile.TemporaryDirectory(prefix="vlmvac-yolo-runs-") as tmp:
             model = self.model
             for event, fn in (
+                ("on_train_start", train_start),
                 ("on_train_epoch_start", epoch_start),
                 ("on_train_batch_end", batch_end),
                 ("on_train_epoch_end", epoch_end),
@@ -304,14 +386,19 @@ class YoloStudent(FamiliarDetector):
                 exist_ok=True,
                 project=str(Path(tmp) / "runs"),
                 name="train",
-                verbose=progress,
+                verbose=False,
             )
             kwargs.update(recipe_overrides(self.recipe, kwargs["batch"]))
+            kwargs.update(overrides or {})
             if max_seconds is not None:
                 kwargs["time"] = max_seconds / 3600
             t0 = time.perf_counter()
-            with torch_globals(quiet=not progress):
-                model.train(**kwargs)
+            try:
+                with torch_globals(quiet=True):
+                    model.train(**kwargs)
+            finally:
+                if bar is not None:
+                    bar.close()
             secs = time.perf_counter() - t0
             last = Path(model.trainer.last)
             if not last.is_file():
@@ -327,7 +414,7 @@ class YoloStudent(FamiliarDetector):
         with torch_globals(quiet=True):
             self.model = YOLO(str(dst), task="detect", verbose=False)
         self._weights = dst
-        self.familiarity = None
+        self.familiarity, self.calibrated = None, {}
         if old is not None and old.parent == self._dir:
             old.unlink(missing_ok=True)
         done = counts["epochs"]
@@ -360,12 +447,14 @@ class YoloStudent(FamiliarDetector):
             image_size=cfg.image_size,
             device=cfg.yolo.device,
             recipe=cfg.yolo.recipe,
+            calibration=cfg.calibration,
         )
 
     def follow_run(self, cfg: RunConfig) -> None:
         """Train tonight by the run's recipe, whatever the loaded checkpoint was trained by."""
         recipe_overrides(cfg.yolo.recipe, self.batch_size)
         self.recipe = cfg.yolo.recipe
+        self.calibration = cfg.calibration
 
     @classmethod
     def config_problem(cls, cfg: RunConfig) -> tuple[str, str] | None:
