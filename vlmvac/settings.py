@@ -19,7 +19,7 @@ from vlmvac.printable import escape_controls
 
 HOUR, WEEK = 3600.0, 7 * 24 * 3600.0
 # vlmvac.student.yolo_recipe.RECIPES' names (a test holds them equal; config loads no torch)
-YOLO_RECIPES = ("ultralytics", "nightly", "nightly-frozen")
+YOLO_RECIPES = ("nightly", "ultralytics", "nightly-frozen")
 DEVICES = ("cpu", "cuda")
 # How the VLM grounder reads a box's numbers (vlmvac.teacher.boxes.BOX_FORMATS says each).
 GROUNDER_BOX_FORMATS = ("auto", "pixels", "0-1000", "0-1", "resized")
@@ -154,10 +154,10 @@ class YoloSettings(Settings):
     PREFIX: ClassVar[str] = "yolo_"
 
     recipe: str = opt(
-        "ultralytics",
-        "how yolov8n trains each night: ultralytics (its own defaults, made for 100+ epochs on "
-        "COCO), nightly (no warm-up, a step per batch, no mosaic) or nightly-frozen (the same "
-        "with the backbone frozen); docs/results.md has the study that picks one",
+        "nightly",
+        "how yolov8n trains each night: nightly (no warm-up, a step per batch, no mosaic; "
+        "chosen by the study in docs/results.md), ultralytics (its own defaults, made for 100+ "
+        "epochs on COCO) or nightly-frozen (nightly with the backbone frozen)",
         choices=YOLO_RECIPES,
     )
     device: str = opt(

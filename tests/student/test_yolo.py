@@ -207,6 +207,10 @@ def test_pretrain_builds_a_cached_yolov8n_base_with_a_fresh_head(
     lines = out.splitlines()
     shown = json.loads(lines[lines.index(f"base: {path}") + 1])
     assert cost["frames"] == 16 and shown["key"] == cost["key"]
+    # the base is scored on pretraining frames it never trained on, in its file and its line
+    held = cost["heldout"]
+    assert held["frames"] == 300 and held["conf"] == 0.9 and 0.0 <= held["f1"] <= 1.0
+    assert f"F1 {held['f1']:.3f} on 300 held-out frames" in out
     stamp = path.stat().st_mtime_ns
     assert _cli(["pretrain"], tmp_path) == 0  # cached: not built again
     assert path.stat().st_mtime_ns == stamp and "pretraining" not in capsys.readouterr().out
@@ -419,3 +423,42 @@ def test_a_frozen_night_trains_the_head_and_keeps_the_backbone(tmp_path: Path) -
     assert stats.epochs == 1  # ultralytics took every argument of the recipe
     assert torch.equal(layers(student, 0, 10), backbone)
     assert not torch.equal(layers(student, 10, 23), head)
+
+
+def test_scores_are_calibrated_to_how_often_a_box_is_right(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from vlmvac.types import Detections
+
+    # every box scored 0.6 is right and every box scored 0.3 is wrong, as a YOLOv8 whose scores
+    # track IoU would score them at small image sizes; boxes under 0.25 are left out of the fit
+    truth = np.array([[10, 10, 30, 30]], np.float32)
+    wrong = np.array([[40, 40, 60, 60]], np.float32)
+    boxes = np.concatenate([truth, wrong, wrong + 2])
+    dets = Detections(boxes, np.array([0.6, 0.3, 0.1], np.float32), np.full(3, AVOID))
+    label = Label("sock", "avoid", 1, "tiles", truth, np.array([AVOID]))
+    student = YoloStudent(image_size=64, warn_random_init=False, calibration="labels")
+    seen = []
+
+    def fake_predict(images, batch_size, raw=False):
+        seen.append(raw)
+        return [dets] * len(images), np.zeros((len(images), 1), np.float32)
+
+    monkeypatch.setattr(student, "_predict", fake_predict)
+    student.calibrate([np.zeros((64, 64, 3), np.uint8)] * 60, [label] * 60)
+    assert seen == [True]  # the map is fitted on the raw scores
+    assert set(student.calibrated) == {AVOID}  # no suck box: its raw scores stand
+    out = student._calibrate_scores(dets.scores, dets.classes)
+    assert out[0] >= 0.9 and out[1] < 0.5 and out[2] < out[1]  # monotone, 0.9 means right
+    suck = student._calibrate_scores(np.array([0.6], np.float32), np.array([SUCK]))
+    assert suck[0] == pytest.approx(0.6)
+
+    # the map rides in the checkpoint with the familiarity bank
+    path = tmp_path / "s.pt"
+    student.save(path)
+    yolo_ckpt.write_extras(path, None, student.calibrated)
+    assert YoloStudent.load(path).calibrated == student.calibrated
+    none = YoloStudent(image_size=64, warn_random_init=False, calibration="none")
+    monkeypatch.setattr(none, "_predict", fake_predict)
+    none.calibrate([np.zeros((64, 64, 3), np.uint8)], [label])
+    assert none.calibrated == {}

@@ -65,7 +65,7 @@ class YoloStudent(FamiliarDetector):
         *,
         batch_size: int = 16,
         warn_random_init: bool = True,
-        recipe: str = "ultralytics",
+        recipe: str = "nightly",
         calibration: str = "anchored",
     ):
         if image_size % 32:

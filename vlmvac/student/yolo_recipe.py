@@ -20,10 +20,10 @@ from collections.abc import Callable
 
 # recipe name -> the train() arguments it sets, given the night's batch size
 RECIPES: dict[str, Callable[[int], dict]] = {
-    # ultralytics' own defaults, as before the recipes
-    "ultralytics": lambda batch: {},
-    # no warm-up, one optimiser step per batch, no mosaic
+    # no warm-up, one optimiser step per batch, no mosaic (the default, by the study)
     "nightly": lambda batch: {"warmup_epochs": 0.0, "nbs": batch, "mosaic": 0.0},
+    # ultralytics' own defaults
+    "ultralytics": lambda batch: {},
     # the same with the backbone (yolov8n.yaml's layers 0-9) frozen: half the backward pass,
     # and the base's features kept
     "nightly-frozen": lambda batch: {
