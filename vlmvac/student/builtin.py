@@ -11,7 +11,13 @@ import numpy as np
 import torch
 
 from vlmvac.metrics.detection import match_boxes
-from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
+from vlmvac.student.calibration import (
+    Platt,
+    anchor_reliability,
+    calibration_sample,
+    fit_noisy_platt,
+    fit_platt,
+)
 from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
 from vlmvac.student.model import StudentNet, decode
@@ -36,7 +42,6 @@ FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
 # labels: Platt on the labels as they are (0.9 means 90% of the labels agree); anchored: through
 # the labels' noise, estimated where the student is surest (0.9 means 90% right).
 CALIBRATIONS = ("labels", "anchored")
-MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every training frame
 # What a pretrained base keeps: everything but the last layer of each head (as ultralytics keeps
 # every layer of a COCO YOLOv8n whose shape still fits a 2-class head).
 FRESH_HEAD = ("hm.1", "suck")
@@ -230,9 +235,7 @@ class BuiltinStudent(FamiliarDetector):
         if n:
             self._raw(images)
             self.familiarity = fit_familiarity(self._last_features, None, seed)
-            k = int(round(self.calib_fraction * n))
-            rng = np.random.default_rng([seed, 7])
-            idx = np.sort(rng.permutation(n)[:k]) if k >= MIN_CALIB_FRAMES else np.arange(n)
+            idx = calibration_sample(n, self.calib_fraction, seed)
             self.calibrate([images[i] for i in idx], [labels[i] for i in idx])
         return stats
 

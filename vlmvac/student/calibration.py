@@ -6,6 +6,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every training frame
+
+
+def calibration_sample(n: int, fraction: float, seed: int) -> np.ndarray:
+    """Indices of the training frames a student calibrates on: a seeded `fraction` of them
+    (kept in training, as in the official code), or all when that is under MIN_CALIB_FRAMES."""
+    k = int(round(fraction * n))
+    rng = np.random.default_rng([seed, 7])
+    return np.sort(rng.permutation(n)[:k]) if k >= MIN_CALIB_FRAMES else np.arange(n)
+
 
 def _sigmoid(z: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * z))

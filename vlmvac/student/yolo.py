@@ -20,7 +20,13 @@ import numpy as np
 import torch
 
 from vlmvac.metrics.detection import match_boxes
-from vlmvac.student.calibration import Platt, anchor_reliability, fit_noisy_platt, fit_platt
+from vlmvac.student.calibration import (
+    Platt,
+    anchor_reliability,
+    calibration_sample,
+    fit_noisy_platt,
+    fit_platt,
+)
 from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.train import TrainStats
 from vlmvac.student.yolo_ckpt import read_extras, save_unfitted, write_extras
@@ -40,7 +46,7 @@ MIN_CONF = 0.01  # confidence floor of predict: the gate and F1 look at much hig
 # 32 (yolov8n.yaml's layers 4, 6 and 9), as the built-in student pools its s4, s8 and s16.
 FEATURE_LAYERS = (4, 6, 9)
 CALIBRATIONS = ("labels", "anchored", "none")  # none: ultralytics' raw scores
-CALIB_FRACTION, MIN_CALIB_FRAMES = 0.2, 40  # as the built-in student samples its own
+CALIB_FRACTION = 0.2  # as the built-in student's default
 # Calibration fits the boxes ultralytics itself would report (its predict conf, 0.25): the many
 # hopeless ones below would pull the map's slope and leave it underconfident near 0.9.
 CALIB_FLOOR = 0.25
@@ -306,9 +312,7 @@ class YoloStudent(FamiliarDetector):
             data = export_yolo(images, labels, Path(tmp) / "data")
             stats = self.train_on(data, n, epochs, max_seconds, seed, progress)
         self.familiarity = fit_familiarity(self.features(images), None, seed)
-        k = int(round(CALIB_FRACTION * n))
-        rng = np.random.default_rng([seed, 7])
-        idx = np.sort(rng.permutation(n)[:k]) if k >= MIN_CALIB_FRAMES else np.arange(n)
+        idx = calibration_sample(n, CALIB_FRACTION, seed)
         self.calibrate([images[i] for i in idx], [labels[i] for i in idx])
         write_extras(self._weights, self.familiarity, self.calibrated)
         return stats
