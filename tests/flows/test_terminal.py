@@ -47,6 +47,17 @@ def test_prefect_state_lines_only_with_verbose(prefect_server, tmp_path):
 
 
 @pytest.mark.slow
+def test_a_first_day_builds_its_base_before_the_day_starts(prefect_server, tmp_path):
+    base = ["--base", "pretrained", "--pretrain-frames", "24", "--pretrain-epochs", "1"]
+    ran = _day(tmp_path / "s", prefect_server, *base)
+    assert ran.returncode == 0, ran.stderr[-2000:]
+    # announced on stderr by the command, not from inside the day's flow on stdout
+    assert "pretraining the builtin student's base" in ran.stderr
+    assert "pretraining" not in ran.stdout and "'f1'" in ran.stdout
+    assert len(list((tmp_path / "s" / "base").glob("base-*.pt"))) == 1
+
+
+@pytest.mark.slow
 def test_sql_and_report_are_rich_tables_on_a_terminal_and_plain_when_piped(
     tmp_path, capsys, monkeypatch
 ):

@@ -12,11 +12,10 @@ import torch
 
 from vlmvac.metrics.detection import match_boxes
 from vlmvac.student.calibration import (
+    CALIBRATIONS,
     Platt,
-    anchor_reliability,
     calibration_sample,
-    fit_noisy_platt,
-    fit_platt,
+    fit_calibration,
 )
 from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.loss import POS_RADIUS, build_targets, detection_loss
@@ -39,9 +38,6 @@ if TYPE_CHECKING:
 
 FORMAT_VERSION = 2
 FEATURE_LAYERS = ("s4", "s8", "s16")  # pooled for the familiarity bank
-# labels: Platt on the labels as they are (0.9 means 90% of the labels agree); anchored: through
-# the labels' noise, estimated where the student is surest (0.9 means 90% right).
-CALIBRATIONS = ("labels", "anchored")
 # What a pretrained base keeps: everything but the last layer of each head (as ultralytics keeps
 # every layer of a COCO YOLOv8n whose shape still fits a 2-class head).
 FRESH_HEAD = ("hm.1", "suck")
@@ -269,15 +265,9 @@ class BuiltinStudent(FamiliarDetector):
             (np.concatenate(cand), np.concatenate(correct), c_avoid),
             (suck, is_suck > 0.5, c_suck),
         )
-        if self.calibration == "anchored":
-            self.cal_avoid, self.cal_suck = (
-                fit_noisy_platt(z, y, anchor_reliability(z, y), prior=prior, centre=c)
-                for z, y, c in fits
-            )
-        else:
-            self.cal_avoid, self.cal_suck = (
-                fit_platt(z, y, prior=prior, centre=c) for z, y, c in fits
-            )
+        self.cal_avoid, self.cal_suck = (
+            fit_calibration(z, y, self.calibration, prior=prior, centre=c) for z, y, c in fits
+        )
 
     def save(self, path: str | Path) -> None:
         """Weights, image size and calibration in one torch.save file (weights_only-loadable)."""

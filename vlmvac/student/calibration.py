@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# labels: Platt on the labels as they are (0.9 means 90% of the labels agree); anchored: through
+# the labels' noise, estimated where the student is surest (0.9 means 90% right).
+CALIBRATIONS = ("labels", "anchored")
 MIN_CALIB_FRAMES = 40  # below this many sampled frames, calibration uses every training frame
 
 
@@ -140,3 +143,18 @@ def fit_platt(
         a = 1e-3 if np.isfinite(w).all() else 1.0
         return Platt(a, float(np.log(max(t.mean(), 1e-6) / max(1 - t.mean(), 1e-6)) - a * z.mean()))
     return Platt(float(w[0]), float(w[1]))
+
+
+def fit_calibration(
+    logits: np.ndarray,
+    correct: np.ndarray,
+    how: str,
+    prior: float = 0.1,
+    centre: Platt | None = None,
+) -> Platt:
+    """The Platt map of calibration `how` (one of CALIBRATIONS) for these scores."""
+    if how == "anchored":
+        return fit_noisy_platt(
+            logits, correct, anchor_reliability(logits, correct), prior=prior, centre=centre
+        )
+    return fit_platt(logits, correct, prior=prior, centre=centre)

@@ -21,11 +21,10 @@ import torch
 
 from vlmvac.metrics.detection import match_boxes
 from vlmvac.student.calibration import (
+    CALIBRATIONS,
     Platt,
-    anchor_reliability,
     calibration_sample,
-    fit_noisy_platt,
-    fit_platt,
+    fit_calibration,
 )
 from vlmvac.student.familiarity import FamiliarDetector, Familiarity, fit_familiarity
 from vlmvac.student.train import TrainStats
@@ -45,7 +44,7 @@ MIN_CONF = 0.01  # confidence floor of predict: the gate and F1 look at much hig
 # Backbone stages pooled for the familiarity bank: the C2f outputs at strides 8 and 16 and SPPF at
 # 32 (yolov8n.yaml's layers 4, 6 and 9), as the built-in student pools its s4, s8 and s16.
 FEATURE_LAYERS = (4, 6, 9)
-CALIBRATIONS = ("labels", "anchored", "none")  # none: ultralytics' raw scores
+YOLO_CALIBRATIONS = (*CALIBRATIONS, "none")  # none: ultralytics' raw scores
 CALIB_FRACTION = 0.2  # as the built-in student's default
 # Calibration fits the boxes ultralytics itself would report (its predict conf, 0.25): the many
 # hopeless ones below would pull the map's slope and leave it underconfident near 0.9.
@@ -84,8 +83,8 @@ class YoloStudent(FamiliarDetector):
         self.batch_size = batch_size
         recipe_overrides(recipe, batch_size)  # an unknown name fails here, not at night
         self.recipe = recipe
-        if calibration not in CALIBRATIONS:
-            raise ValueError(f"calibration must be one of {', '.join(CALIBRATIONS)}")
+        if calibration not in YOLO_CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {', '.join(YOLO_CALIBRATIONS)}")
         self.calibration = calibration
         # class index -> Platt map of the raw score's logit; empty: the raw scores stand
         self.calibrated: dict[int, Platt] = {}
@@ -261,10 +260,14 @@ class YoloStudent(FamiliarDetector):
         small image sizes, where few boxes reach IoU 0.9, a right box rarely scores 0.9. The
         gate reads 0.9 as the built-in student's calibrated scores mean it.
         """
-        if self.calibration == "none" or len(images) == 0:
+        raw = self._predict(images, 64, raw=True)[0] if len(images) else []
+        self._fit_calibration(raw, labels)
+
+    def _fit_calibration(self, dets: Sequence[Detections], labels: Sequence[Label]) -> None:
+        """`calibrate` from the frames' raw detections."""
+        if self.calibration == "none" or len(dets) == 0:
             self.calibrated = {}
             return
-        dets, _ = self._predict(images, 64, raw=True)
         scores: dict[int, list[np.ndarray]] = {}
         right: dict[int, list[np.ndarray]] = {}
         for d, lab in zip(dets, labels, strict=True):
@@ -276,12 +279,8 @@ class YoloStudent(FamiliarDetector):
         self.calibrated = {}
         for c in scores:
             z, y = _logit(np.concatenate(scores[c])), np.concatenate(right[c])
-            if len(z) == 0:
-                continue
-            if self.calibration == "anchored":
-                self.calibrated[c] = fit_noisy_platt(z, y, anchor_reliability(z, y))
-            else:
-                self.calibrated[c] = fit_platt(z, y)
+            if len(z):
+                self.calibrated[c] = fit_calibration(z, y, self.calibration)
 
     def _runtime_net(self) -> Any:
         """The DetectionModel that predict runs (the predictor's copy, else our own)."""
@@ -311,9 +310,11 @@ class YoloStudent(FamiliarDetector):
         with tempfile.TemporaryDirectory(prefix="vlmvac-yolo-fit-") as tmp:
             data = export_yolo(images, labels, Path(tmp) / "data")
             stats = self.train_on(data, n, epochs, max_seconds, seed, progress)
-        self.familiarity = fit_familiarity(self.features(images), None, seed)
+        # one pass gives the bank's features and the raw boxes the calibration is fitted on
+        raw, feats = self._predict(images, 64, raw=True)
+        self.familiarity = fit_familiarity(feats, None, seed)
         idx = calibration_sample(n, CALIB_FRACTION, seed)
-        self.calibrate([images[i] for i in idx], [labels[i] for i in idx])
+        self._fit_calibration([raw[i] for i in idx], [labels[i] for i in idx])
         write_extras(self._weights, self.familiarity, self.calibrated)
         return stats
 

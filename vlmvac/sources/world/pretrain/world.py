@@ -38,14 +38,13 @@ class PretrainFrame:
     classes: np.ndarray
     floor: str
 
-    def label(self, by_category: bool = False) -> Label:
-        """The training label: "object"/avoid with every box, or NONE/suck on an empty floor; each
-        box's class is AVOID, or its category index with `by_category` (a detector's own head)."""
+    def label(self) -> Label:
+        """The training label: "object"/avoid with every box (class AVOID), or NONE/suck on an
+        empty floor."""
         n = len(self.boxes)
-        classes = np.asarray(self.classes, np.int64) if by_category else np.full(n, AVOID, np.int64)
         return Label(
             "object" if n else "NONE", "avoid" if n else "suck", n, self.floor, self.boxes,
-            classes if n else np.zeros(0, np.int64),
+            np.full(n, AVOID, np.int64),
         )  # fmt: skip
 
     def as_frame(self, frame_id: str) -> Frame:
